@@ -54,6 +54,13 @@ def _common(p: argparse.ArgumentParser) -> None:
         "(default: start the bundled emulator in lockstep)",
     )
     p.add_argument(
+        "--target-system",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the autopilot's MAVLink system id (default: whichever autopilot heartbeats)",
+    )
+    p.add_argument(
         "--config",
         type=Path,
         default=DEFAULT_VEHICLE,
@@ -282,6 +289,7 @@ def _session(args: argparse.Namespace) -> SessionOptions:
         zenoh_connect=tuple(args.zenoh_connect),
         vehicle_name=args.vehicle_name,
         signing_key=args.signing_key,
+        target_system=args.target_system,
         metadata=(("mode", args.mode), ("seed", str(args.seed))),
     )
 

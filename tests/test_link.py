@@ -8,6 +8,8 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import load_vehicle
@@ -193,3 +195,112 @@ def test_loop_on_telemetry_loss_levels_asks_hold_and_stays_halted() -> None:
     finally:
         link.close()
         ap.sock.close()
+
+
+def test_link_locks_on_to_the_autopilot_that_heartbeats_whatever_its_system_id() -> None:
+    """PX4 SITL instance N heartbeats as system N + 1: the link follows it, ignores others,
+    and addresses its commands and setpoints to it."""
+    ap = FakeAutopilot()
+    ap.mav = mavlink.MAVLink(None, 4, 1)  # PX4 instance 3
+    other = mavlink.MAVLink(None, 9, 1)
+    link = MavlinkLink(f"udpout://127.0.0.1:{ap.port}", THRUST)
+    link.open()
+    try:
+        ap.receive()
+        gcs_heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)  # a GCS: invalid AP
+        ap.send(gcs_heartbeat)
+        ap.telemetry(1000)
+        stray = mavlink.MAVLink_local_position_ned_message(1000, 50.0, 50.0, -9.0, 0, 0, 0)
+        ap.sock.sendto(stray.pack(other), ap.peer)
+        link.poll(1.0)
+        link.poll(0.1)
+        assert link.target_system == 4
+        assert link.stats.ignored >= 1
+        state = link.state
+        assert state is not None and np.allclose(state.p_enu, [1.0, 2.0, 3.0])
+        link.request_mode_nowait("AUTO_LOITER")
+        link.send_attitude(np.array([0.0, 0.0, 0.0, 9.81]), 15.8, 0.0)
+        sent = [m for m in ap.receive(0.5) if m.get_type() != "HEARTBEAT"]
+        assert sent and all(m.target_system == 4 and m.target_component == 1 for m in sent)
+    finally:
+        link.close()
+        ap.sock.close()
+
+
+def test_a_given_target_system_is_kept() -> None:
+    ap = FakeAutopilot()  # system 1
+    link = MavlinkLink(f"udpout://127.0.0.1:{ap.port}", THRUST, target_system=2)
+    link.open()
+    try:
+        ap.receive()
+        ap.telemetry(1000)
+        link.poll(1.0)
+        assert link.target_system == 2 and link.state is None
+    finally:
+        link.close()
+        ap.sock.close()
+
+
+def test_heights_are_measured_from_the_datum(
+    pair: tuple[FakeAutopilot, MavlinkLink, FakeClock],
+) -> None:
+    _, link, _ = pair
+    assert link.set_height_datum() == pytest.approx(3.0)
+    state = link.state
+    assert state is not None and state.p_enu[2] == pytest.approx(0.0)
+    assert state.p_enu[:2] == pytest.approx([1.0, 2.0])
+
+
+def test_undefined_landed_state_keeps_the_last_known(
+    pair: tuple[FakeAutopilot, MavlinkLink, FakeClock],
+) -> None:
+    ap, link, _ = pair
+    ap.send(mavlink.MAVLink_extended_sys_state_message(0, 2))  # IN_AIR
+    link.poll(0.5)
+    assert link.state is not None and not link.state.landed
+    ap.send(mavlink.MAVLink_extended_sys_state_message(0, 0))  # UNDEFINED
+    link.poll(0.5)
+    assert link.state is not None and not link.state.landed
+
+
+def test_home_and_version_are_read() -> None:
+    from companion.link.telemetry import px4_version_string
+
+    version = mavlink.MAVLink_autopilot_version_message(
+        0, 0x01100000, 0, 0, 0, [0, 0, 0, 230, 191, 101, 124, 182], [0] * 8, [0] * 8, 0, 0, 0
+    )
+    assert px4_version_string(version) == "PX4 1.16.0 dev (git b67c65bf)"
+
+
+def test_integer_parameters_are_decoded_bytewise(
+    pair: tuple[FakeAutopilot, MavlinkLink, FakeClock],
+) -> None:
+    """PX4 sends an INT32 parameter as the float with the integer's bytes (4 -> 5.6e-45)."""
+    from companion.link import params
+
+    ap, link, _ = pair
+    wire = params.encode(4, mavlink.MAV_PARAM_TYPE_INT32)
+    assert wire == pytest.approx(5.605193857299268e-45, rel=1e-6)
+    ap.send(mavlink.MAVLink_param_value_message(b"BAT1_N_CELLS", wire, 6, 903, 3))
+    link.poll(0.5)
+    assert link._params["BAT1_N_CELLS"] == (4.0, 6)
+
+
+@given(value=st.integers(min_value=-(2**31), max_value=2**31 - 1))
+def test_int32_parameter_codec_round_trips(value: int) -> None:
+    from companion.link import params
+
+    try:
+        wire = params.encode(value, mavlink.MAV_PARAM_TYPE_INT32)
+    except ValueError as exc:  # only the signalling-NaN bit patterns
+        assert "NaN" in str(exc)
+        assert 0x7F800000 < value & 0x7FFFFFFF < 0x7FC00000
+        return
+    assert params.decode(wire, mavlink.MAV_PARAM_TYPE_INT32) == value
+
+
+@given(value=st.floats(width=32, allow_nan=False))
+def test_real32_parameter_codec_is_the_float(value: float) -> None:
+    from companion.link import params
+
+    assert params.decode(params.encode(value, 9), 9) == value

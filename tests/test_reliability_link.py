@@ -22,6 +22,7 @@ from companion.config import load_vehicle
 from companion.flight.loop import FlightLoop, G
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.thrust import thrust_command
+from companion.link.transport import LinkStats, MavCodec
 from companion.state import VehicleState
 from companion.telemetry.sink import MemorySink
 from sim_autopilot.mavlink import transport as emulator_transport
@@ -294,12 +295,12 @@ def test_every_dropped_frame_is_counted_by_reason(pair: tuple[Autopilot, Mavlink
 )
 @given(data=st.binary(max_size=400))
 def test_garbage_never_raises_in_the_companion_link(data: bytes) -> None:
-    link = MavlinkLink(f"udpout://{HOST}:9", THRUST, lockstep=True)
-    before = link.stats.rejected + link.stats.received
-    link._parse(data)
-    link._parse(M.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3).pack(M.MAVLink(None, 1, 1)))
-    assert link.stats.received + link.stats.rejected > before
-    assert link._mav.buf_len() == 0  # nothing carried over to the next datagram
+    stats = LinkStats()
+    codec = MavCodec(stats)
+    codec.parse(data)
+    codec.parse(M.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3).pack(M.MAVLink(None, 1, 1)))
+    assert stats.received + stats.rejected > 0
+    assert codec.pending_bytes() == 0  # nothing carried over to the next datagram
 
 
 @settings(max_examples=300, deadline=None)

@@ -471,14 +471,15 @@ class FakeAutopilot:
 
 
 def _link(ap: FakeAutopilot, key: bytes | None) -> MavlinkLink:
-    link = MavlinkLink(f"udpout://{HOST}:{ap.port}", load_vehicle(VEHICLE).thrust, signing_key=key)
+    thrust = load_vehicle(VEHICLE).thrust
+    link = MavlinkLink(f"udpout://{HOST}:{ap.port}", thrust, signing_key=key, target_system=1)
     link.open()
     ap.greeted()
     return link
 
 
 def _x(link: MavlinkLink) -> float:
-    return float(link._tel.p_enu[1])  # NED x is ENU y
+    return float(link.telemetry.p_enu[1])  # NED x is ENU y
 
 
 def test_signed_companion_rejects_unsigned_forged_and_replayed_telemetry() -> None:

@@ -42,6 +42,7 @@ class SessionOptions:
     zenoh_connect: tuple[str, ...] = ()
     vehicle_name: str = "sim"
     signing_key: Path | None = None
+    target_system: int | None = None
     payload_kg: float = 0.0
     emulator_args: tuple[str, ...] = field(default_factory=tuple)
     metadata: tuple[tuple[str, str], ...] = ()
@@ -80,7 +81,11 @@ class Session:
                 url = emu.start()
                 stack.callback(emu.stop)
             self.link = MavlinkLink(
-                url, opts.vehicle.thrust, lockstep=opts.connect is None, signing_key=key
+                url,
+                opts.vehicle.thrust,
+                lockstep=opts.connect is None,
+                signing_key=key,
+                target_system=opts.target_system,
             )
             self.link.open()
             stack.callback(self.link.close)
@@ -100,6 +105,9 @@ class Session:
                 sinks.append(bus)
             self.sink = TeeSink(*sinks) if sinks else MemorySink()
             self.link.connect()
+            log.info(
+                "autopilot: system %s, %s", self.link.target_system, self.link.autopilot_version
+            )
             sim_lockstep = self.link.get_param("SIM_LOCKSTEP") if opts.connect else None
             if sim_lockstep is not None:  # the windnav emulator, started on its own
                 # each flight starts as on a fresh bundled emulator: full battery, its payload
