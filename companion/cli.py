@@ -132,6 +132,13 @@ def build_parser() -> argparse.ArgumentParser:
     sysid.add_argument("--period", type=float, default=2.0, help="block-wave period [s]")
     sysid.add_argument("--duration", type=float, default=40.0, help="excitation [s]")
     sysid.add_argument(
+        "--battery-drain",
+        type=float,
+        default=40.0,
+        metavar="S",
+        help="hover-weights on PX4 SIH: seconds from a full to a low battery (SIM_BAT_DRAIN)",
+    )
+    sysid.add_argument(
         "--masses",
         type=float,
         nargs="+",
@@ -322,6 +329,7 @@ def _sysid(args: argparse.Namespace) -> dict[str, Any]:
             amplitude_deg=args.amplitude_deg,
             period_s=args.period,
             duration_s=args.duration,
+            battery_drain_s=args.battery_drain,
             masses=tuple(args.masses),
             progress=not args.no_progress,
         )

@@ -146,7 +146,7 @@ class ThrustParams:
 
     a_T: float = bounded(1e-4, 1.0, "1/(m/s^2)")
     b_T: float = bounded(-1.0, 1.0, "1/V")
-    T_h: float = bounded(0.01, 0.99)
+    T_h: float = bounded(-0.5, 0.99)  # <= 0: thrust linear in the command (PX4 SIH: T_h = 0)
     U_ref: float = bounded(1.0, 60.0, "V")
 
 

@@ -111,10 +111,16 @@ THRUST_EXCITATION_MIN = 0.02
 """A foreign log excites thrust when ``thrust_cmd`` varies by this standard deviation [-]."""
 
 HOVER_VZ_MAX = 0.15
-"""Steady hover: ``|vz|`` below this [m/s] ..."""
+"""Steady hover: the climb rate below this [m/s] ..."""
+
+HOVER_RATE_WINDOW_S = 1.0
+"""... averaged over this window [s] ..."""
 
 HOVER_DZ_MAX = 0.2
-"""... and within this of the log's median airborne altitude [m] ..."""
+"""... and within this of the altitude's moving median [m] ..."""
+
+HOVER_BAND_WINDOW_S = 5.0
+"""... over this window [s] ..."""
 
 HOVER_SETTLE_S = 3.0
 """... after this long in the band [s] (the altitude loop settles) ..."""
@@ -495,20 +501,28 @@ def _runs(mask: BoolArray) -> list[tuple[int, int]]:
 
 
 def hover_mask(log: FlightLog) -> BoolArray:
-    """Steady-hover samples: ``|vz| < HOVER_VZ_MAX``, altitude within ``HOVER_DZ_MAX`` of the
-    median airborne altitude, thrust command not idle or saturated, after ``HOVER_SETTLE_S`` and
-    before the last ``HOVER_END_MARGIN_S`` of each run, in runs of at least ``HOVER_MIN_S``
-    (take-off, settling and the battery landing excluded)."""
+    """Steady-hover samples: the climb rate (from the altitude, over ``HOVER_RATE_WINDOW_S``)
+    below ``HOVER_VZ_MAX``, altitude within ``HOVER_DZ_MAX`` of its moving median over
+    ``HOVER_BAND_WINDOW_S``, thrust command not idle or saturated, after ``HOVER_SETTLE_S``
+    and before the last ``HOVER_END_MARGIN_S`` of each run, in runs of at least
+    ``HOVER_MIN_S`` (take-off, settling and the battery landing excluded).
+
+    The climb rate comes from the altitude, not from ``vz``: PX4's EKF reports a vertical
+    velocity biased by about 0.1 m/s in a hover whose altitude holds to a few centimetres, and
+    what the thrust map needs is no vertical acceleration on average, which the altitude shows.
+    """
     t = log.t
-    z, vz, tc = log.column("z"), log.column("vz"), log.column("thrust_cmd")
+    z, tc = log.column("z"), log.column("thrust_cmd")
     flying = tc > THRUST_VALID[0]
-    if not np.any(flying):
+    if not np.any(flying) or len(t) < 3:
         return np.zeros(len(t), dtype=bool)
-    z_ref = float(np.median(z[flying]))
+    dt = float(np.median(np.diff(t)))
+    rate = np.gradient(_moving(z, max(1, round(HOVER_RATE_WINDOW_S / dt)), np.mean), t)
+    z_ref = _moving(z, max(1, round(HOVER_BAND_WINDOW_S / dt)), np.median)
     ok = (
         flying
         & (tc < THRUST_VALID[1])
-        & (np.abs(vz) < HOVER_VZ_MAX)
+        & (np.abs(rate) < HOVER_VZ_MAX)
         & (np.abs(z - z_ref) < HOVER_DZ_MAX)
     )
     out = np.zeros(len(t), dtype=bool)
@@ -516,6 +530,15 @@ def hover_mask(log: FlightLog) -> BoolArray:
         t0, t1 = t[a] + HOVER_SETTLE_S, t[b - 1] - HOVER_END_MARGIN_S
         if t1 - t0 >= HOVER_MIN_S:
             out[a:b] |= (t[a:b] >= t0) & (t[a:b] <= t1)
+    return out
+
+
+def _moving(x: FloatArray, n: int, stat: Any) -> FloatArray:
+    """``stat`` (np.mean, np.median) over a centred window of ``n`` samples (shrunk at the ends)."""
+    half = n // 2
+    out: FloatArray = np.array(
+        [stat(x[max(0, i - half) : i + half + 1]) for i in range(len(x))], dtype=float
+    )
     return out
 
 

@@ -8,10 +8,12 @@ Each routine takes a :class:`~companion.flight.loop.FlightLoop` that is already 
   position PID holds the other axes and the altitude; the identification input is the command
   actually sent (``roll_cmd`` / ``pitch_cmd``), the output the attitude the autopilot reports.
 - ``thrust``: a thrust block wave in normalised units (simulation only: refused unless the
-  autopilot is the windnav emulator, recognised by its ``SIM_LOCKSTEP`` parameter), added to
-  the altitude PID's thrust around hover.
-- ``hover``: hover at a fixed point until the autopilot's critical-battery failsafe lands the
-  vehicle (the hover-with-added-weights campaign runs it once per mass).
+  autopilot is a simulator, the windnav emulator or PX4 SIH, see
+  :mod:`companion.flight.testbed`), added to the altitude PID's thrust around hover.
+- ``hover``: hover at a fixed point until the battery is low: until the autopilot's
+  critical-battery failsafe takes over, or (PX4, whose default only warns) until the state of
+  charge reaches ``stop_at_battery_pct``, where the routine lands (the hover-with-added-weights
+  campaign runs it once per mass).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from companion.control.base import CommandLimits, Reference
 from companion.control.pid import PositionPID
 from companion.flight import mission
 from companion.flight.loop import FlightError, FlightLoop
+from companion.flight.testbed import detect
 from companion.link.thrust import thrust_acceleration, thrust_command
 from companion.model.quadrotor import IU_PITCH, IU_ROLL, IU_THRUST, G, NominalModel
 from companion.state import VehicleState
@@ -199,11 +202,6 @@ def fly_attitude(
     return result
 
 
-def is_emulator(loop: FlightLoop) -> bool:
-    """True when the autopilot answers the emulator-only parameter ``SIM_LOCKSTEP``."""
-    return loop.link.get_param("SIM_LOCKSTEP") is not None
-
-
 def fly_thrust(
     loop: FlightLoop,
     vehicle: VehicleParams,
@@ -213,10 +211,10 @@ def fly_thrust(
     box_m: float = 4.0,
 ) -> RoutineResult:
     """Thrust block wave ``signal`` (normalised 0..1 levels) around hover, simulation only."""
-    if not is_emulator(loop):
+    if not detect(loop.link).simulated:
         raise RoutineError(
-            "thrust block wave refused: the autopilot is not the windnav emulator (no "
-            "SIM_LOCKSTEP parameter); thrust steps are only flown in simulation"
+            "thrust block wave refused: the autopilot is not a simulator (neither SIM_LOCKSTEP "
+            "nor SIH_MASS answered); thrust steps are only flown in simulation"
         )
     thrust = vehicle.thrust
     g = float(NominalModel.from_vehicle(vehicle).g)
@@ -243,23 +241,33 @@ def fly_hover_until_low_battery(
     altitude_m: float = 1.5,
     max_s: float = 3600.0,
     on_step: Callable[[VehicleState], None] | None = None,
+    stop_at_battery_pct: float | None = None,
 ) -> RoutineResult:
-    """Hover at a point until the autopilot lands for a critical battery; then wait the landing.
+    """Hover at a point until the battery is low, then wait for (or fly) the landing.
 
+    Low: the autopilot leaves OFFBOARD (its critical-battery failsafe), or the state of
+    charge it reports falls to ``stop_at_battery_pct`` [%], where the routine lands.
     Returns the hover window (OFFBOARD part) as the identification data.
     """
     pid = _hover_pid(loop, vehicle, altitude_m, added_mass_kg)
+    telemetry = loop.link.telemetry
     states: list[VehicleState] = []
     for _ in range(int(max_s * mission.STEPS_PER_S)):
         state = loop.step(pid)
         if on_step is not None:
             on_step(state)
         if state.mode != "OFFBOARD":
+            loop.event(f"hover ended: autopilot switched to {state.mode}")
             break
         states.append(state)
+        if stop_at_battery_pct is not None and telemetry.battery_remaining_pct <= (
+            stop_at_battery_pct
+        ):
+            loop.event(f"hover ended: battery at {telemetry.battery_remaining_pct:.0f} %")
+            mission.land(loop)
+            break
     else:
-        raise RoutineError(f"hover: battery still not critical after {max_s:g} s")
-    loop.event(f"hover ended: autopilot switched to {loop.require_state().mode}")
+        raise RoutineError(f"hover: battery still not low after {max_s:g} s")
     loop.run_until(lambda s: not s.armed, None, 120 * mission.STEPS_PER_S, "battery landing")
     if not states:
         raise FlightError("hover: no samples in OFFBOARD")

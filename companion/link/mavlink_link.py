@@ -392,9 +392,7 @@ class MavlinkLink:
             if attempt == 0:
                 self._params.pop(name, None)
             self._send(
-                M.MAVLink_param_request_read_message(
-                    target, AUTOPILOT_COMPONENT, name.encode(), -1
-                )
+                M.MAVLink_param_request_read_message(target, AUTOPILOT_COMPONENT, name.encode(), -1)
             )
 
         found = self._request(send, lambda: self._params.get(name), self._param_policy(timeout_s))

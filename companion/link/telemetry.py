@@ -6,12 +6,12 @@ system id (PX4 SITL instance N heartbeats as system N + 1), or to ``target_syste
 Frames from any other system or component are counted as ``ignored``.
 
 State: ENU/FLU from LOCAL_POSITION_NED and ATTITUDE_QUATERNION (time from their
-``time_boot_ms``), the battery voltage from SYS_STATUS, armed and mode from HEARTBEAT (the
-only confirmation of arming and mode changes: PX4 acknowledges a command before its next
-HEARTBEAT shows the change), landed from EXTENDED_SYS_STATE, home from HOME_POSITION, the
-flight software from AUTOPILOT_VERSION. Heights are measured from a datum (the local z at
-arming, :meth:`AutopilotTelemetry.set_height_datum`), because PX4's local z drifts by tenths
-of a metre on the ground.
+``time_boot_ms``), the battery voltage and state of charge from SYS_STATUS, armed and mode
+from HEARTBEAT (the only confirmation of arming and mode changes: PX4 acknowledges a command
+before its next HEARTBEAT shows the change), landed from EXTENDED_SYS_STATE, home from
+HOME_POSITION, the flight software from AUTOPILOT_VERSION. Heights are measured from a datum
+(the local z at arming, :meth:`AutopilotTelemetry.set_height_datum`), because PX4's local z
+drifts by tenths of a metre on the ground.
 """
 
 from __future__ import annotations
@@ -82,6 +82,7 @@ class AutopilotTelemetry:
     v_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
     euler: np.ndarray = field(default_factory=lambda: np.zeros(3))
     voltage: float = math.nan
+    battery_remaining_pct: float = math.nan
     armed: bool = False
     mode: str = "UNKNOWN"
     landed: bool = True
@@ -143,6 +144,8 @@ class AutopilotTelemetry:
     def _sys_status(self, msg: mavlink.MAVLink_message, wall_now: float) -> None:
         if 0 < msg.voltage_battery < 65535:
             self.voltage = msg.voltage_battery / 1000.0
+        if 0 <= msg.battery_remaining <= 100:  # -1: unknown
+            self.battery_remaining_pct = float(msg.battery_remaining)
 
     def _heartbeat(self, msg: mavlink.MAVLink_message, wall_now: float) -> None:
         if msg.autopilot == M.MAV_AUTOPILOT_INVALID:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from companion.flight.testbed import Testbed, detect
 from companion.modes.session import Session, SessionOptions
 from sysid import routines, signals
 
@@ -43,6 +44,7 @@ class SysidOptions:
     thrust_levels: tuple[float, ...] = (0.45, 0.75)
     progress: bool = True
     ask_operator: Callable[[str], str] = input
+    battery_drain_s: float = 40.0  # PX4 SIH: one hover from full to low battery [s]
 
 
 def _attitude_signal(opts: SysidOptions) -> signals.Signal:
@@ -115,23 +117,26 @@ def run_sysid(opts: SysidOptions) -> dict[str, Any]:
 
 def _hover_weights(opts: SysidOptions) -> list[dict[str, Any]]:
     flights = []
+    testbed: Testbed | None = None
     bar = tqdm(opts.masses, desc="hover with weights", unit="mass", disable=not opts.progress)
     for mass in bar:
         name = f"hover_{mass:+.2f}kg"
         session = _flight(opts, name, mass_added=f"{mass:.6g}")
         with Session(session) as s:
-            if routines.is_emulator(s.loop):
-                held = s.link.set_param("SIM_PAYLOAD_KG", mass)
-                if held is None or abs(held - mass) > 1e-4:
-                    raise routines.RoutineError(f"the emulator did not take SIM_PAYLOAD_KG={mass}")
-                s.link.set_param("SIM_BAT_SOC", 1.0)  # a full battery, as the operator would fit
-            else:
-                opts.ask_operator(
-                    f"Set the added mass to {mass:+.2f} kg and fit a full battery, then press "
-                    "Enter (Ctrl-C aborts)"
+            if testbed is None:
+                testbed = detect(s.link, opts.ask_operator)
+                testbed.drain_s = opts.battery_drain_s
+            try:
+                testbed.prepare_hover(s.link, mass)
+                s.loop.event(f"added mass {mass:+.3f} kg ({testbed.kind})")
+                result = routines.fly_hover_until_low_battery(
+                    s.loop,
+                    opts.session.vehicle,
+                    mass,
+                    stop_at_battery_pct=testbed.stop_at_battery_pct,
                 )
-            s.loop.event(f"added mass {mass:+.3f} kg")
-            result = routines.fly_hover_until_low_battery(s.loop, opts.session.vehicle, mass)
+            finally:
+                testbed.restore(s.link)
         summary = _summary(result, session.record) | {"mass_added_kg": mass}
         flights.append(summary)
         bar.set_postfix(mass=f"{mass:+.2f}", hover_s=f"{result.t_end - result.t_start:.0f}")

@@ -1,0 +1,207 @@
+"""The companion against a real PX4 (v1.16 SITL with its SIH quadrotor), in real time.
+
+Each test boots one PX4 instance on a free instance number (``tests/px4_sih.py``), is bounded
+in time, and stops PX4 by its PID. Without ``../shared/px4_sih`` every test is skipped with a
+one-line reason. PX4's rules checked here (each measured on this PX4): any system id (instance
+N heartbeats as N + 1), takeoff altitude AMSL, arming and modes confirmed by HEARTBEAT, heights
+from the arming position, SIH_MASS and the battery simulator for hover with weights, and PX4's
+own offboard-loss failsafe when the companion dies.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import load_vehicle
+from companion.link.mavlink_link import MavlinkLink
+from companion.modes.fly import FlyOptions, run_fly
+from companion.modes.session import SessionOptions
+from companion.modes.sysid_flights import SysidOptions, run_sysid
+from companion.telemetry.mcap_reader import read_recording
+from tests import px4_sih
+from tests.paths import ROOT
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not px4_sih.available(), reason=px4_sih.SKIP_REASON),
+]
+PRIOR = ROOT / "config" / "vehicle" / "px4_sih_prior.toml"
+TEST_TIMEOUT_S = 120
+
+
+@pytest.fixture
+def px4() -> Iterator[px4_sih.Px4Instance]:
+    with px4_sih.running(px4_sih.free_instance(1)) as instance:  # never instance 0: N + 1 != 1
+        yield instance
+
+
+def _events(record: Path) -> str:
+    return " | ".join(m.data["text"] for m in read_recording(record).topic("/events"))
+
+
+def _session(px4: px4_sih.Px4Instance, record: Path, **kw: object) -> SessionOptions:
+    return SessionOptions(
+        vehicle=load_vehicle(PRIOR),
+        connect=px4.url,
+        record=record,
+        zenoh=False,
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_connects_to_a_non_zero_instance(px4: px4_sih.Px4Instance) -> None:
+    link = MavlinkLink(px4.url, load_vehicle(PRIOR).thrust)
+    with link:
+        state = link.connect(timeout_s=20.0)
+        deadline = time.monotonic() + 10.0
+        while (link.autopilot_version is None or link.home is None) and (
+            time.monotonic() < deadline
+        ):
+            link.poll(0.1)
+        assert link.target_system == px4.system_id > 1
+        assert link.autopilot_version is not None and link.autopilot_version.startswith("PX4 1.")
+        assert link.home is not None and link.home.altitude_amsl_m > 100.0  # AMSL, not 0
+        assert state.landed and not state.armed
+        assert link.get_param("SIH_MASS") == pytest.approx(1.0)
+        assert link.get_param("BAT1_N_CELLS") == 4.0  # an INT32 parameter, decoded bytewise
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_takeoff_offboard_pid_square_land_disarm(
+    px4: px4_sih.Px4Instance, tmp_path: Path
+) -> None:
+    record = tmp_path / "square.mcap"
+    result = run_fly(
+        FlyOptions(session=_session(px4, record), controller="pid", path="square", progress=False)
+    )
+    events = _events(record)
+    assert "armed; heights from the arming position" in events
+    assert "AMSL" in events  # takeoff went out as an altitude above mean sea level
+    assert result["contour_rmse_m"] < 0.6
+    z = read_recording(record).flight_log().column("z")
+    assert np.median(np.abs(z[z > 0.5] - 1.0)) < 0.2  # flown at 1 m above the arming point
+    assert result["lockstep"] is False and result["loop_speedup"] == pytest.approx(1.0, abs=0.2)
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_sysid_attitude_routine(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
+    summary = run_sysid(
+        SysidOptions(
+            session=_session(px4, tmp_path / "roll.mcap"),
+            routine="roll",
+            out=tmp_path,
+            duration_s=15.0,
+            progress=False,
+        )
+    )
+    log = read_recording(summary["flights"][0]["record"]).flight_log()
+    excited = np.ptp(log.column("roll_cmd"))
+    assert excited > np.radians(20.0)
+    assert np.ptp(log.column("roll")) > 0.7 * excited  # PX4 followed the excitation
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_sysid_thrust_wave_is_allowed_on_sih(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
+    summary = run_sysid(
+        SysidOptions(
+            session=_session(px4, tmp_path / "thrust.mcap"),
+            routine="thrust",
+            out=tmp_path,
+            duration_s=12.0,
+            progress=False,
+        )
+    )
+    log = read_recording(summary["flights"][0]["record"]).flight_log()
+    assert np.ptp(log.column("thrust_cmd")) > 0.15
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_hover_with_weights_sets_sih_mass_and_drains_the_simulated_battery(
+    px4: px4_sih.Px4Instance, tmp_path: Path
+) -> None:
+    summary = run_sysid(
+        SysidOptions(
+            session=_session(px4, tmp_path / "hover.mcap"),
+            routine="hover-weights",
+            out=tmp_path,
+            masses=(0.3,),
+            battery_drain_s=20.0,
+            progress=False,
+        )
+    )
+    record = Path(summary["flights"][0]["record"])
+    assert "added mass +0.300 kg (px4_sih)" in _events(record)
+    log = read_recording(record).flight_log()
+    hover = log.column("z") > 1.0
+    assert np.ptp(log.column("voltage")[hover]) > 0.5  # PX4's battery simulator drained
+    # heavier by 30 %: the hover command rises above the SIH's 0.49 for 1.0 kg
+    assert np.median(log.column("thrust_cmd")[hover]) > 0.55
+    link = MavlinkLink(px4.url, load_vehicle(PRIOR).thrust)
+    with link:
+        link.connect(timeout_s=20.0)
+        assert link.get_param("SIH_MASS") == pytest.approx(1.0)  # restored
+        assert link.get_param("SIM_BAT_DRAIN") == pytest.approx(60.0)
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_px4_failsafe_takes_over_when_the_companion_is_killed(
+    px4: px4_sih.Px4Instance, tmp_path: Path
+) -> None:
+    """SIGKILL the companion in OFFBOARD: PX4's own offboard-loss failsafe (COM_OF_LOSS_T,
+    then COM_OBL_RC_ACT with no RC) leaves OFFBOARD, and the vehicle does not fall."""
+    record = tmp_path / "killed.mcap"
+    cmd = [
+        sys.executable,
+        "-m",
+        "companion",
+        "fly",
+        "--connect",
+        px4.url,
+        "--config",
+        str(PRIOR),
+        "--path",
+        "square",
+        "--no-zenoh",
+        "--no-progress",
+        "--record",
+        str(record),
+        "-v",
+    ]
+    stderr = (tmp_path / "companion.err").open("w")
+    proc = subprocess.Popen(cmd, stderr=stderr, stdout=subprocess.DEVNULL, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 60.0
+        while "offboard" not in (tmp_path / "companion.err").read_text():
+            assert proc.poll() is None and time.monotonic() < deadline, "never reached offboard"
+            time.sleep(0.1)
+        time.sleep(2.0)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    link = MavlinkLink(px4.url, load_vehicle(PRIOR).thrust)
+    modes: list[tuple[float, str, float]] = []
+    with link:
+        link.connect(timeout_s=10.0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 8.0:
+            link.poll(0.05)
+            state = link.state
+            if state is not None:
+                modes.append((time.monotonic() - t0, state.mode, float(state.p_enu[2])))
+    names = {m for _, m, _ in modes}
+    assert "OFFBOARD" not in {m for t, m, _ in modes if t > 3.0}, names
+    assert names & {"POSCTL", "AUTO_LOITER", "AUTO_LAND", "AUTO_RTL"}, names
+    assert min(z for _, _, z in modes) > 0.3  # held in the air (no fall) while we watched
+
