@@ -395,8 +395,12 @@ def table_1_1(ident: Identification, truth: Mapping[str, float] | None = None) -
             tv = truth.get(key)
             tol, kind = TOLERANCES[key]
             tol_s = f"{tol:g} sample" if kind == "samples" else f"{100 * tol:g} %"
-            if v is None or tv is None:
+            if tv is None:  # e.g. PX4 SIH: its attitude loop has no first-order truth
+                err, check = "-", "no truth of this form"
+            elif v is None:
                 err, check = "-", "not identified"
+            elif tv == 0.0:  # a relative error is undefined (PX4 SIH: b_T = T_h = 0)
+                err, check = f"{v - tv:+.5f} (absolute)", "-"
             else:
                 if key == "delay":
                     err = f"{(v - tv) / ident.options.dt:+.0f} samples"

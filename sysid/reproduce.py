@@ -47,7 +47,7 @@ import logging
 import re
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -90,6 +90,12 @@ class ReproduceOptions:
     force: bool = False
     progress: bool = True
     connect: str | None = None  # fly an autopilot already running there instead
+    attitude_duration_s: float | None = None  # default ATTITUDE_DURATION_S
+    thrust_duration_s: float | None = None  # default THRUST_DURATION_S
+    train_masses: tuple[float, ...] | None = None  # default: by ``quick``
+    validate_masses: tuple[float, ...] | None = None
+    battery_drain_s: float = 40.0  # PX4 SIH: one hover from full to low battery [s]
+    truth: Mapping[str, float] | None = None  # default: read from ``emulator``
 
 
 def quick_emulator(src: Path, dst: Path, capacity_Ah: float = QUICK_CAPACITY_AH) -> Path:
@@ -166,15 +172,20 @@ def _fly(
             force=opts.force,
             connect=opts.connect,
         )
+        if routine == "thrust":
+            duration = opts.thrust_duration_s or THRUST_DURATION_S
+        else:
+            duration = opts.attitude_duration_s or ATTITUDE_DURATION_S
         summary = run_sysid(
             SysidOptions(
                 session=session,
                 routine=routine,
                 out=base / routine,
                 signal="rbs",
-                duration_s=THRUST_DURATION_S if routine == "thrust" else ATTITUDE_DURATION_S,
+                duration_s=duration,
                 masses=flight_set.masses,
                 progress=opts.progress,
+                battery_drain_s=opts.battery_drain_s,
             )
         )
         paths += [Path(f["record"]) for f in summary["flights"]]
@@ -222,14 +233,14 @@ def run_reproduce(
     emulator = opts.emulator.resolve()
     if opts.quick:
         hover_emulator = quick_emulator(emulator, opts.out / "emulator_quick.toml")
-        train = _Set("train", opts.seed, QUICK_TRAIN_MASSES)
-        val = _Set("validate", opts.seed + 1, QUICK_VALIDATE_MASSES)
+        train_masses, val_masses = QUICK_TRAIN_MASSES, QUICK_VALIDATE_MASSES
     else:
         hover_emulator = emulator
-        train = _Set("train", opts.seed, TRAIN_MASSES)
-        val = _Set("validate", opts.seed + 1, VALIDATE_MASSES)
-    truth = read_truth(emulator)
-    if read_truth(hover_emulator) != truth:
+        train_masses, val_masses = TRAIN_MASSES, VALIDATE_MASSES
+    train = _Set("train", opts.seed, opts.train_masses or train_masses)
+    val = _Set("validate", opts.seed + 1, opts.validate_masses or val_masses)
+    truth = dict(opts.truth) if opts.truth is not None else read_truth(emulator)
+    if opts.truth is None and read_truth(hover_emulator) != truth:
         raise ReproduceError(f"{hover_emulator}: attitude/thrust truth differs from {emulator}")
     timings: dict[str, float] = {}
     train_paths, timings["fly_train"] = _fly(opts, train, emulator, hover_emulator, say)

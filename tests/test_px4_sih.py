@@ -77,9 +77,7 @@ def test_connects_to_a_non_zero_instance(px4: px4_sih.Px4Instance) -> None:
 
 
 @pytest.mark.timeout(TEST_TIMEOUT_S)
-def test_takeoff_offboard_pid_square_land_disarm(
-    px4: px4_sih.Px4Instance, tmp_path: Path
-) -> None:
+def test_takeoff_offboard_pid_square_land_disarm(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
     record = tmp_path / "square.mcap"
     result = run_fly(
         FlyOptions(session=_session(px4, record), controller="pid", path="square", progress=False)
@@ -204,4 +202,3 @@ def test_px4_failsafe_takes_over_when_the_companion_is_killed(
     assert "OFFBOARD" not in {m for t, m, _ in modes if t > 3.0}, names
     assert names & {"POSCTL", "AUTO_LOITER", "AUTO_LAND", "AUTO_RTL"}, names
     assert min(z for _, _, z in modes) > 0.3  # held in the air (no fall) while we watched
-
