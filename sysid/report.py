@@ -373,7 +373,7 @@ def table_1_1(ident: Identification, truth: Mapping[str, float] | None = None) -
     head = "| parameter | identified | 95 % CI | prior (--vehicle) | thesis Table 1-1 |"
     rule = "|---|---|---|---|---|"
     if truth is not None:
-        head += " emulator truth | error vs truth | issue check |"
+        head += " truth | error vs truth | issue check |"
         rule += "---|---|---|"
     rows = [head, rule]
     prior = {

@@ -162,7 +162,7 @@ def _fly(
         extra = f" over {len(flight_set.masses)} masses" if routine == "hover-weights" else ""
         say(
             f"{flight_set.name} flight {i}/{len(plan)}: {routine}{extra} "
-            f"(seed {flight_set.seed}, {emu.name})"
+            f"(seed {flight_set.seed}, {opts.connect or emu.name})"
         )
         session = SessionOptions(
             vehicle=vehicle,
@@ -268,14 +268,15 @@ def run_reproduce(
         f"# {heading}",
         "",
         f"`sysid reproduce {opts.table}{' --quick' if opts.quick else ''} --seed {opts.seed}`: "
-        f"emulator truth `{emulator}`, companion prior `{opts.vehicle}`; training seed "
+        + (f"autopilot at {opts.connect}" if opts.connect else f"emulator truth `{emulator}`")
+        + f", companion prior `{opts.vehicle}`; training seed "
         f"{train.seed}, masses {list(train.masses)} kg"
         + (
             f"; validation seed {val.seed}, masses {list(val.masses)} kg"
             if opts.table == "table-1-3"
             else ""
         )
-        + (f"; hovers on `{hover_emulator.name}`" if opts.quick else "")
+        + (f"; hovers on `{hover_emulator.name}`" if opts.quick and not opts.connect else "")
         + ".",
         "",
         table,

@@ -18,6 +18,7 @@ Each routine takes a :class:`~companion.flight.loop.FlightLoop` that is already 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -100,6 +101,45 @@ class PayloadHold:
         )
 
 
+SEED_S = 2.0  # how long the autopilot's own hover thrust is averaged after takeoff [s]
+SEED_MIN_CORRECTION = 0.01  # a smaller hover-thrust error is left alone [-]
+ALTITUDE_BAND_M = 1.5  # a routine leaving its altitude by more than this lands [m]
+THRUST_WAVE_ABOVE_M = 8.0  # the thrust block wave climbs up to ~5 m above its start [m]
+
+
+def seed_hover_thrust(loop: FlightLoop, thrust_acc: float, seconds: float = SEED_S) -> float:
+    """Correct the link's thrust offset ``T_h`` to the autopilot's own hover thrust.
+
+    The routines fly with the prior's thrust map, which may be far from the vehicle's (the
+    HoverGames prior commands 0.54 where PX4's SIH quadrotor hovers at 0.49, and its T_d floor
+    of 5 m/s^2 would then still climb with a lighter payload). While the autopilot holds the
+    vehicle after its takeoff (AUTO_LOITER), its thrust setpoint (ATTITUDE_TARGET) is the hover
+    thrust; the offset moves so that ``thrust_acc`` [m/s^2] (hover with the payload) maps to it
+    at the measured voltage. Identification is unaffected: it fits the commands as sent.
+    Returns the correction applied (0 when the autopilot reports no thrust setpoint).
+    """
+    link = loop.link
+    samples: list[tuple[float, float]] = []
+    for _ in range(math.ceil(seconds * mission.STEPS_PER_S)):
+        state = loop.step()
+        thrust = link.telemetry.thrust_setpoint
+        if state.mode == "AUTO_LOITER" and math.isfinite(thrust):
+            samples.append((thrust, state.voltage))
+    if len(samples) < 5:
+        return 0.0
+    measured = float(np.median([s[0] for s in samples]))
+    voltage = float(np.median([s[1] for s in samples]))
+    error = measured - thrust_command(link.thrust, thrust_acc, voltage)
+    if abs(error) < SEED_MIN_CORRECTION:
+        return 0.0
+    link.thrust = dataclasses.replace(link.thrust, T_h=link.thrust.T_h + error)
+    loop.event(
+        f"hover thrust seeded from the autopilot's hold: {measured:.3f} at {voltage:.2f} V "
+        f"(thrust offset T_h {error:+.3f})"
+    )
+    return error
+
+
 def _hover_pid(
     loop: FlightLoop, vehicle: VehicleParams, altitude_m: float, added_mass_kg: float = 0.0
 ) -> PositionPID:
@@ -107,12 +147,35 @@ def _hover_pid(
     hover = mission.take_off(loop, altitude_m)
     model = NominalModel.from_vehicle(vehicle)
     extra = model.g * added_mass_kg / vehicle.body.mass
+    seed_hover_thrust(loop, model.g + extra)
     hold = PayloadHold(mission.takeoff_hold_point(hover, altitude_m), float(hover.euler[2]), extra)
     limits = CommandLimits(thrust_max=max(15.0, 1.3 * (model.g + extra)))
     pid = PositionPID(model, hold, limits=limits)
     mission.start_offboard(loop, pid)
     mission.fly_for(loop, pid, 2.0)  # settle
     return pid
+
+
+def altitude_band(
+    altitude_m: float, below_m: float = ALTITUDE_BAND_M, above_m: float = ALTITUDE_BAND_M
+) -> tuple[float, float]:
+    """The heights [m] a routine at ``altitude_m`` may fly between: from ``below_m`` under it
+    (but at least 0.3 m above the ground) to ``above_m`` above it."""
+    return max(0.3, altitude_m - below_m), altitude_m + above_m
+
+
+def _check_altitude(
+    loop: FlightLoop, name: str, state: VehicleState, band: tuple[float, float]
+) -> None:
+    """Land and raise if the vehicle left its height band (a wrong thrust map flies away)."""
+    z = float(state.p_enu[2])
+    if not band[0] <= z <= band[1]:
+        loop.event(f"{name}: {z:.2f} m, outside {band[0]:.2f}..{band[1]:.2f} m: landing")
+        mission.land(loop)
+        raise RoutineError(
+            f"{name}: left its height band ({z:.2f} m, allowed {band[0]:.2f}..{band[1]:.2f} m) "
+            f"at t = {state.t:.2f} s; landed"
+        )
 
 
 def _excite(
@@ -122,16 +185,21 @@ def _excite(
     duration_s: float,
     box_m: float,
     centre: np.ndarray,
+    band: tuple[float, float],
 ) -> RoutineResult:
     states: list[VehicleState] = []
     for _ in range(math.ceil(duration_s * mission.STEPS_PER_S)):
         state = loop.step(controller)
         states.append(state)
-        offset = np.abs(state.p_enu[:2] - centre[:2])
-        if np.any(offset > box_m):
-            raise RoutineError(f"{name}: left the {box_m:g} m safe box at t = {state.t:.2f} s")
         if state.mode != "OFFBOARD":
             raise RoutineError(f"{name}: the autopilot left OFFBOARD ({state.mode})")
+        offset = np.abs(state.p_enu[:2] - centre[:2])
+        if np.any(offset > box_m):
+            mission.land(loop)
+            raise RoutineError(
+                f"{name}: left the {box_m:g} m safe box at t = {state.t:.2f} s; landed"
+            )
+        _check_altitude(loop, name, state, band)
     return RoutineResult(name, states[0].t, states[-1].t, tuple(states))
 
 
@@ -196,7 +264,7 @@ def fly_attitude(
     pid = _hover_pid(loop, vehicle, altitude_m)
     start = loop.require_state()
     exc = BoxedExcitation(pid, axis, signal, start.t + 0.05, start.p_enu)
-    result = _excite(loop, axis, exc, duration_s, box_m, start.p_enu)
+    result = _excite(loop, axis, exc, duration_s, box_m, start.p_enu, altitude_band(altitude_m))
     mission.fly_for(loop, pid, 2.0)
     mission.land(loop)
     return result
@@ -228,7 +296,8 @@ def fly_thrust(
     pid = _hover_pid(loop, vehicle, altitude_m)
     start = loop.require_state()
     exc = AdditiveExcitation(pid, IU_THRUST, signal, start.t + 0.05, to_input)
-    result = _excite(loop, "thrust", exc, duration_s, box_m, start.p_enu)
+    band = altitude_band(altitude_m, altitude_m, THRUST_WAVE_ABOVE_M)  # it moves metres
+    result = _excite(loop, "thrust", exc, duration_s, box_m, start.p_enu, band)
     mission.fly_for(loop, pid, 2.0)
     mission.land(loop)
     return result
@@ -259,6 +328,7 @@ def fly_hover_until_low_battery(
         if state.mode != "OFFBOARD":
             loop.event(f"hover ended: autopilot switched to {state.mode}")
             break
+        _check_altitude(loop, "hover", state, altitude_band(altitude_m))
         states.append(state)
         if stop_at_battery_pct is not None and telemetry.battery_remaining_pct <= (
             stop_at_battery_pct

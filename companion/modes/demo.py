@@ -296,7 +296,12 @@ def stage_mpcc(
             )
         )
     (folder / "mpcc.json").write_text(json.dumps(rows, indent=2) + "\n")
-    return rows, _demote(ch3_markdown(rows, None, opts.seed))
+    flown_on = (
+        "bundled emulator in lockstep (default truth)"
+        if opts.connect is None
+        else f"{target.autopilot} ({target.kind}), vehicle `{vehicle.name}`"
+    )
+    return rows, _demote(ch3_markdown(rows, None, opts.seed, flown_on))
 
 
 HIDDEN_EFFECT = "attitude_bias"  # what the demo hides in the "measured" flights

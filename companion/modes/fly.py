@@ -222,6 +222,7 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         bar.close()
         mission.land(loop)
         stats, link_stats, lockstep = loop.stats, session.link.stats, session.link.lockstep
+        autopilot = session.link.autopilot_version
     positions = np.array([s.p_enu for s in lap_states])
     errors = contour_errors(path, positions)
     clear = clearances(obstacles, positions, vehicle.body.radius)
@@ -231,6 +232,7 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         "path": options.path,
         "seed": options.session.seed,
         "lockstep": lockstep,
+        "autopilot": autopilot,
         "wind": str(options.session.wind) if options.session.wind else None,
         "gp": str(options.gp) if options.gp else None,
         "path_length_m": path.length,

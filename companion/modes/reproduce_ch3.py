@@ -143,13 +143,18 @@ def chance_check(
     }
 
 
-def markdown(rows: dict[str, Any], mc: dict[str, Any] | None, seed: int) -> str:
-    """The tables next to the thesis' numbers."""
+def markdown(
+    rows: dict[str, Any],
+    mc: dict[str, Any] | None,
+    seed: int,
+    flown_on: str = "bundled emulator in lockstep (default truth)",
+) -> str:
+    """The tables next to the thesis' numbers; ``flown_on`` names the autopilot."""
     lines = [
         f"# Chapter 3 reproduced (seed {seed})",
         "",
         "GP-MPCC, one lap of the lemniscate (Bernoulli, half-width 4 m) around the obstacle at",
-        "the origin (r_obst 0.3 m, r_quad 0.325 m), bundled emulator in lockstep (default truth).",
+        f"the origin (r_obst 0.3 m, r_quad 0.325 m), {flown_on}.",
         "Prediction RMSE: plan positions 1 s ahead (N = 20) vs flown. Thesis column: Table 3-2.",
         "",
         "| case | prediction RMSE [m] | thesis | 1-step [m] | contour RMSE [m] | min clearance"
