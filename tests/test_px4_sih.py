@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -91,18 +92,22 @@ def test_takeoff_offboard_pid_square_land_disarm(px4: px4_sih.Px4Instance, tmp_p
     assert result["lockstep"] is False and result["loop_speedup"] == pytest.approx(1.0, abs=0.2)
 
 
-@pytest.mark.timeout(TEST_TIMEOUT_S)
-def test_sysid_attitude_routine(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
+def _fly_routine(px4: px4_sih.Px4Instance, tmp_path: Path, routine: str, duration_s: float) -> Any:
     summary = run_sysid(
         SysidOptions(
-            session=_session(px4, tmp_path / "roll.mcap"),
-            routine="roll",
+            session=_session(px4, tmp_path / f"{routine}.mcap"),
+            routine=routine,
             out=tmp_path,
-            duration_s=15.0,
+            duration_s=duration_s,
             progress=False,
         )
     )
-    log = read_recording(summary["flights"][0]["record"]).flight_log()
+    return read_recording(summary["flights"][0]["record"]).flight_log()
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_sysid_attitude_routine(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
+    log = _fly_routine(px4, tmp_path, "roll", 15.0)
     excited = np.ptp(log.column("roll_cmd"))
     assert excited > np.radians(20.0)
     assert np.ptp(log.column("roll")) > 0.7 * excited  # PX4 followed the excitation
@@ -110,16 +115,7 @@ def test_sysid_attitude_routine(px4: px4_sih.Px4Instance, tmp_path: Path) -> Non
 
 @pytest.mark.timeout(TEST_TIMEOUT_S)
 def test_sysid_thrust_wave_is_allowed_on_sih(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
-    summary = run_sysid(
-        SysidOptions(
-            session=_session(px4, tmp_path / "thrust.mcap"),
-            routine="thrust",
-            out=tmp_path,
-            duration_s=12.0,
-            progress=False,
-        )
-    )
-    log = read_recording(summary["flights"][0]["record"]).flight_log()
+    log = _fly_routine(px4, tmp_path, "thrust", 12.0)
     assert np.ptp(log.column("thrust_cmd")) > 0.15
 
 
