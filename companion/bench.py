@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from companion.config import load_vehicle
 from companion.control.base import HoldReference
 from companion.control.pid import PositionPID
-from companion.embedded import CONFIG_DIR
+from companion.embedded import default_vehicle
 from companion.flight import mission
 from companion.model.quadrotor import NominalModel
 from companion.modes.session import Session, SessionOptions
@@ -23,7 +23,7 @@ from companion.modes.session import Session, SessionOptions
 
 def lockstep_hover(duration_s: float, seed: int = 0) -> tuple[float, float]:
     """Hover ``duration_s`` [s] in OFFBOARD with the PID; returns (simulated s, wall s)."""
-    vehicle = load_vehicle(CONFIG_DIR / "vehicle" / "hovergames_sim.toml")
+    vehicle = load_vehicle(default_vehicle())
     with Session(SessionOptions(vehicle=vehicle, seed=seed, zenoh=False)) as session:
         loop = session.loop
         mission.wait_ready(loop)

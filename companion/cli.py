@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError, load_vehicle
-from companion.embedded import CONFIG_DIR
+from companion.embedded import default_vehicle
 from companion.explore.active import ENVIRONMENT
 from companion.flight.loop import FlightError
 from companion.link.mavlink_link import LinkError, SigningKeyError
@@ -41,8 +41,7 @@ from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions
 from companion.modes.train import KERNELS, TrainOptions, run_train
 from sysid.routines import RoutineError
 from sysid.signals import SignalError
-
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
+from windnav_config import add_config_dir_flag, use_config_dir
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -56,8 +55,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config",
         type=Path,
-        default=DEFAULT_VEHICLE,
-        help="vehicle TOML file (the companion's nominal model)",
+        default=None,
+        help="vehicle TOML file, the companion's nominal model "
+        "(default: vehicle/hovergames_sim.toml of the config folder)",
     )
     p.add_argument(
         "--emulator", type=Path, default=None, help="emulator truth file for the bundled emulator"
@@ -95,6 +95,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description=__doc__.split("\n")[0])
+    add_config_dir_flag(parser)
     sub = parser.add_subparsers(dest="mode", required=True)
     fly = sub.add_parser("fly", help="fly a reference path")
     _common(fly)
@@ -271,7 +272,7 @@ def default_record(mode: str) -> Path:
 
 def _session(args: argparse.Namespace) -> SessionOptions:
     return SessionOptions(
-        vehicle=load_vehicle(args.config),
+        vehicle=load_vehicle(args.config or default_vehicle()),
         connect=args.connect,
         emulator=args.emulator,
         wind=args.wind,
@@ -353,7 +354,7 @@ def _explore(args: argparse.Namespace) -> dict[str, Any]:
 def _train(args: argparse.Namespace) -> dict[str, Any]:
     return run_train(
         TrainOptions(
-            vehicle=load_vehicle(args.config),
+            vehicle=load_vehicle(args.config or default_vehicle()),
             data=tuple(args.data),
             model=args.model,
             kernel=args.kernel,
@@ -404,6 +405,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    use_config_dir(args.config_dir)
     try:
         results = MODES[args.mode](args)
     except KeyboardInterrupt:

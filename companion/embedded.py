@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from windnav_config import config_path
+
 log = logging.getLogger(__name__)
 PR_SET_PDEATHSIG = 1
 
@@ -26,15 +28,27 @@ def _die_with_parent() -> None:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-DEFAULT_EMULATOR = CONFIG_DIR / "emulator" / "default.toml"
+
+def default_emulator() -> Path:
+    """The bundled emulator's truth file (``emulator/default.toml`` of the config folder)."""
+    return Path(config_path("emulator", "default.toml"))
+
+
+def default_vehicle() -> Path:
+    """The companion's default vehicle file (``vehicle/hovergames_sim.toml``)."""
+    return Path(config_path("vehicle", "hovergames_sim.toml"))
+
+
+def wind_file(name: str) -> Path:
+    """A bundled wind field by name, e.g. ``crossing_fans`` (``wind/<name>.toml``)."""
+    return Path(config_path("wind", f"{name}.toml"))
 
 
 @dataclass
 class EmulatorProcess:
     """A running ``sim-autopilot``; use as a context manager."""
 
-    emulator: Path = DEFAULT_EMULATOR
+    emulator: Path | None = None  # default: default_emulator()
     wind: Path | None = None
     lockstep: bool = True
     seed: int = 0
@@ -53,7 +67,7 @@ class EmulatorProcess:
             "--listen",
             "udpin://127.0.0.1:0",
             "--emulator",
-            str(self.emulator),
+            str(self.emulator or default_emulator()),
             "--seed",
             str(self.seed),
         ]
@@ -67,9 +81,7 @@ class EmulatorProcess:
             cmd += ["--record", str(self.record)]
         cmd += self.extra_args
         log.info("starting emulator: %s", " ".join(cmd))
-        proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, text=True, preexec_fn=_die_with_parent
-        )
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
         self._proc = proc
         assert proc.stdout is not None
         sel = selectors.DefaultSelector()

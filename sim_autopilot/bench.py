@@ -28,9 +28,7 @@ from sim_autopilot.physics.vehicle import (
     thrust_command_for,
 )
 from sim_autopilot.wind import WindField, load_wind
-
-_REPO = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG = _REPO / "config" / "emulator" / "default.toml"
+from windnav_config import config_path
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,13 +77,14 @@ def run(
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse flags, run the benchmark, print one result line; returns the exit code."""
     parser = argparse.ArgumentParser(prog="python -m sim_autopilot.bench", description=__doc__)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="emulator file")
+    parser.add_argument("--config", type=Path, default=None, help="emulator file")
     parser.add_argument("--wind", type=Path, default=None, help="wind file (default: config's)")
     parser.add_argument("--dt", type=float, default=0.0025, help="physics step [s]")
     parser.add_argument("--duration", type=float, default=60.0, help="simulated time [s]")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    cfg = load_emulator(args.config)
+    config = args.config or Path(config_path("emulator", "default.toml"))
+    cfg = load_emulator(config)
     wind_path = args.wind if args.wind is not None else Path(cfg.wind.file)
     wind = load_wind(wind_path)
     result = run(cfg, wind, args.dt, args.duration, args.seed)
@@ -93,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"physics lockstep hover: {result.sim_s:.1f} s simulated in {result.wall_s:.3f} s wall "
         f"= {result.realtime_factor:.0f}x real time ({result.steps} steps at "
         f"{1.0 / args.dt:.0f} Hz, {result.us_per_step:.1f} us/step; "
-        f"config {args.config.name}, wind {wind_path.name})"
+        f"config {config.name}, wind {wind_path.name})"
     )
     return 0
 

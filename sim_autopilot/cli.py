@@ -38,9 +38,9 @@ from sim_autopilot.mavlink.transport import EndpointError, UdpTransport
 from sim_autopilot.recording import TruthRecorder
 from sim_autopilot.runtime import Emulator, RunOptions
 from sim_autopilot.wind.config import load_wind
+from windnav_config import add_config_dir_flag, config_path, use_config_dir
 
 log = logging.getLogger("sim_autopilot")
-DEFAULT_EMULATOR = Path(__file__).resolve().parent.parent / "config" / "emulator" / "default.toml"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,7 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
         "udpout://HOST:PORT to send to a fixed peer, as PX4 SITL does",
     )
     p.add_argument(
-        "--emulator", type=Path, default=DEFAULT_EMULATOR, help="emulator (truth) TOML file"
+        "--emulator",
+        type=Path,
+        default=None,
+        help="emulator (truth) TOML file (default: emulator/default.toml of the config folder)",
     )
     p.add_argument(
         "--wind",
@@ -140,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--stats-json", type=Path, default=None, metavar="FILE", help="write link counters at exit"
     )
+    add_config_dir_flag(p)
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -189,8 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    use_config_dir(args.config_dir)
     try:
-        cfg = load_emulator(args.emulator)
+        cfg = load_emulator(args.emulator or Path(config_path("emulator", "default.toml")))
         wind = load_wind(args.wind if args.wind is not None else Path(cfg.wind.file))
         transport = UdpTransport(args.listen, faults=_faults(args), signing=_signing(args))
     except (ConfigError, EndpointError, FaultConfigError, SigningKeyError, ValueError) as exc:

@@ -140,13 +140,13 @@ def _reproduce(args: argparse.Namespace) -> int:
     if out is None:
         stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         out = Path("results") / "sysid" / f"{args.table}-{stamp}"
+    given = {"emulator": args.emulator, "vehicle": args.vehicle}
     opts = rp.ReproduceOptions(
+        **{k: v for k, v in given.items() if v is not None},
         table=args.table,
         out=out,
         seed=args.seed,
         quick=args.quick,
-        emulator=args.emulator or rp.EMULATOR_DEFAULT,
-        vehicle=args.vehicle or rp.DEFAULT_VEHICLE,
         force=args.force,
         progress=not args.quiet,
     )

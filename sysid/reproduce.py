@@ -48,12 +48,12 @@ import re
 import time
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR, DEFAULT_EMULATOR
+from companion.embedded import default_emulator, default_vehicle
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, SysidOptions, run_sysid
 from sysid.identify import FitOptions, Identification, identify
@@ -62,8 +62,6 @@ from sysid.report import read_truth, table_1_1, table_1_3, write_outputs
 logger = logging.getLogger(__name__)
 
 TABLES = ("table-1-1", "table-1-3")
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
-EMULATOR_DEFAULT: Path = DEFAULT_EMULATOR
 TRAIN_MASSES: tuple[float, ...] = DEFAULT_MASSES
 VALIDATE_MASSES: tuple[float, ...] = (-0.1, 0.25, 0.55, 0.85)
 QUICK_TRAIN_MASSES: tuple[float, ...] = (0.0, 0.3, 0.6)
@@ -85,8 +83,8 @@ class ReproduceOptions:
     out: Path
     seed: int = 0
     quick: bool = False
-    emulator: Path = EMULATOR_DEFAULT
-    vehicle: Path = DEFAULT_VEHICLE
+    emulator: Path = field(default_factory=default_emulator)
+    vehicle: Path = field(default_factory=default_vehicle)
     force: bool = False
     progress: bool = True
     connect: str | None = None  # fly an autopilot already running there instead

@@ -16,7 +16,6 @@ import pytest
 import scipy.stats
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR
 from companion.model.quadrotor import NominalModel, hover_state
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import (
@@ -42,13 +41,14 @@ from companion.mpcc.sim import (
 from companion.mpcc.solver import SolveResult, SqpSolver, build, generate
 from companion.mpcc.uncertainty import CovariancePropagator, propagate_covariance
 from companion.path.paths import Lemniscate, Polyline
+from tests.paths import VEHICLE
 
 NONEXISTENT_CACHE = FsPath("/nonexistent/windnav-test-cache")
 
 
 @pytest.fixture(scope="module")
 def model() -> NominalModel:
-    return NominalModel.from_vehicle(load_vehicle(CONFIG_DIR / "vehicle" / "hovergames_sim.toml"))
+    return NominalModel.from_vehicle(load_vehicle(VEHICLE))
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR, DEFAULT_EMULATOR
+from companion.embedded import default_emulator, wind_file
 from companion.modes.explore import ExploreOptions, run_explore
 from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.reproduce_ch3 import markdown as ch3_markdown
@@ -36,8 +36,6 @@ from companion.modes.sysid_flights import SysidOptions, run_sysid
 
 log = logging.getLogger(__name__)
 
-WIND = CONFIG_DIR / "wind"
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
 FIELD = "crossing_fans"
 THRESHOLD = 1.5  # the thesis' threshold for the crossing fans [m/s^2]
 
@@ -104,7 +102,7 @@ def _session(
         seed=opts.seed,
         record=record,
         zenoh=opts.zenoh,
-        wind=(WIND / f"{wind}.toml") if wind else (WIND / "none.toml"),
+        wind=wind_file(wind or "none"),
     )
 
 
@@ -192,7 +190,7 @@ def stage_diagnose(out: Path, opts: DemoOptions, vehicle: Path) -> str:
     from sysid.discrepancy.cli import main as diagnose_main  # composition only
 
     folder = out / "4-discrepancy"
-    hidden = hidden_effect_emulator(DEFAULT_EMULATOR, folder / "hidden" / "emulator.toml")
+    hidden = hidden_effect_emulator(default_emulator(), folder / "hidden" / "emulator.toml")
     logs: dict[str, list[str]] = {"train": [], "validate": []}
     for part, seed in (("train", opts.seed), ("validate", opts.seed + 1)):
         for routine in ("roll", "pitch", "thrust"):

@@ -40,15 +40,13 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR
+from companion.embedded import default_vehicle, wind_file
 from companion.modes import train as tr
 from companion.modes.explore import ExploreOptions, ExploreRun, explore
 from companion.modes.session import SessionOptions
 
 log = logging.getLogger(__name__)
 
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
-WIND = CONFIG_DIR / "wind"
 NEVER = 1e-9
 """A threshold the stopping rule never meets: the run flies its fixed number of iterations."""
 
@@ -161,10 +159,9 @@ class _Runner:
 
     def fly(self, name: str, wind: str, strategy: str, **kwargs: Any) -> ExploreRun:
         folder = self.out / name
-        wind_file = WIND / f"{wind}.toml"
         session = SessionOptions(
             vehicle=self.vehicle,
-            wind=wind_file,
+            wind=wind_file(wind),
             seed=self.seed,
             record=folder / "explore.mcap",
             force=True,
@@ -217,7 +214,7 @@ def reproduce_chapter2(
     seed: int = 0,
     quick: bool = False,
     *,
-    vehicle_file: Path = DEFAULT_VEHICLE,
+    vehicle_file: Path | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Fly the runs, write ``chapter2.md``, ``chapter2.json`` and the pictures into ``out``.
@@ -226,7 +223,7 @@ def reproduce_chapter2(
     """
     wall0 = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
-    runner = _Runner(out, seed, vehicle_file, progress)
+    runner = _Runner(out, seed, vehicle_file or default_vehicle(), progress)
     fixed = 2 if quick else 4
     max_it = 4 if quick else 8
 
@@ -447,7 +444,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="shortened runs")
-    parser.add_argument("--config", type=Path, default=DEFAULT_VEHICLE, help="vehicle TOML")
+    parser.add_argument("--config", type=Path, default=None, help="vehicle TOML")
     parser.add_argument("--progress", action="store_true")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)

@@ -29,14 +29,12 @@ import numpy as np
 from tqdm import tqdm
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR
+from companion.embedded import default_vehicle, wind_file
 from companion.modes.explore import ExploreOptions, run_explore
 from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.session import SessionOptions
 from companion.telemetry.mcap_reader import read_flight_log
 
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
-WIND = CONFIG_DIR / "wind"
 FIELDS = {"x-fan field": ("fan_x", 1.0), "crossing fans": ("crossing_fans", 1.5)}
 THESIS_3_2: dict[tuple[str, str], dict[str, float | None]] = {
     ("no wind", "no GP"): {"x-fan field": 0.030, "crossing fans": None},
@@ -61,7 +59,7 @@ def _fly(
         record=out / f"{name}.mcap",
         force=True,
         zenoh=False,
-        wind=WIND / f"{wind}.toml" if wind else WIND / "none.toml",
+        wind=wind_file(wind or "none"),
     )
     return run_fly(
         FlyOptions(
@@ -83,7 +81,7 @@ def learn_map(
     session = SessionOptions(
         vehicle=load_vehicle(vehicle),
         seed=seed,
-        wind=WIND / f"{field}.toml",
+        wind=wind_file(field),
         zenoh=False,
         record=folder / "explore.mcap",
         force=True,
@@ -94,8 +92,9 @@ def learn_map(
     return folder / "gp.npz", summary
 
 
-def table_3_2(out: Path, seed: int = 0, vehicle: Path = DEFAULT_VEHICLE) -> dict[str, Any]:
+def table_3_2(out: Path, seed: int = 0, vehicle: Path | None = None) -> dict[str, Any]:
     """Fly the Table 3-2 cases; returns results by (case, field)."""
+    vehicle = vehicle or default_vehicle()
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, Any] = {"no wind, no GP": _fly(out, "nowind_nogp", seed, None, None, vehicle)}
     for label, (field, threshold) in tqdm(FIELDS.items(), desc="table 3-2", unit="field"):
@@ -113,10 +112,11 @@ def chance_check(
     flights: int,
     seed: int = 0,
     delta: float = 0.05,
-    vehicle: Path = DEFAULT_VEHICLE,
+    vehicle: Path | None = None,
     field: str = "crossing_fans",
 ) -> dict[str, Any]:
     """Monte Carlo of the obstacle chance constraint (module docstring)."""
+    vehicle = vehicle or default_vehicle()
     out.mkdir(parents=True, exist_ok=True)
     gp, _ = learn_map(out, field, FIELDS["crossing fans"][1], seed, vehicle)
     r = load_vehicle(vehicle).body.radius + 0.3

@@ -122,10 +122,10 @@ def emulator_wind_file(emulator: Path | None, wind: Path | None) -> Path:
     """The wind file the bundled emulator flies in: ``wind`` or the emulator file's own."""
     if wind is not None:
         return wind
-    from companion.embedded import DEFAULT_EMULATOR
+    from companion.embedded import default_emulator
     from sim_autopilot.config import load_emulator
 
-    return Path(load_emulator(emulator or DEFAULT_EMULATOR).wind.file)
+    return Path(load_emulator(emulator or default_emulator()).wind.file)
 
 
 # -- metrics --------------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR
+from companion.embedded import default_vehicle
 from companion.gp.model import GPMap
 from companion.model.quadrotor import NominalModel, hover_state
 from companion.mpcc.config import MpccConfig
@@ -159,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-compile-timing", action="store_true", help="skip the fresh compile")
     args = p.parse_args(argv)
 
-    vehicle = load_vehicle(CONFIG_DIR / "vehicle" / "hovergames_sim.toml")
+    vehicle = load_vehicle(default_vehicle())
     model = NominalModel.from_vehicle(vehicle)
     path = Lemniscate(half_width=4.0, z=1.0)
     config = MpccConfig()

@@ -52,9 +52,9 @@ from sysid.discrepancy.diagnose import DiagnoseOptions, Diagnosis, diagnose
 from sysid.discrepancy.fitting import Evaluator
 from sysid.discrepancy.model import hover_command, make_context, nominal_params
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
+from windnav_config import config_path
 
-REPO = Path(__file__).resolve().parents[2]
-VEHICLE = REPO / "config" / "vehicle" / "hovergames_sim.toml"
+VEHICLE = Path(config_path("vehicle", "hovergames_sim.toml"))
 NOISE = {"position": 0.005, "velocity": 0.01, "attitude": 0.003}
 ACC_NOISE = math.sqrt(2.0) * NOISE["velocity"] / (5 * 0.02)
 SOC = {"train": (1.0, 0.6, 0.3), "validate": (0.8, 0.5), "holdout": (0.4,)}

@@ -41,9 +41,10 @@ from sysid.discrepancy.extend import write_extended
 from sysid.discrepancy.reporting import finding_line, summary_line, write_report
 from sysid.fit import fit_axis, fit_thrust_map, thrust_data
 from sysid.logs import FlightLog, airborne_segments, read_log
+from windnav_config import config_path
 
 REPO = Path(__file__).resolve().parents[2]
-MAPS = REPO / "config" / "maps"
+MAPS = Path(config_path("maps"))
 U_REF_1S = 3.7  # [V] nominal 1S LiPo
 SATURATED = 0.999
 PREP = PrepOptions(thrust_min=0.05, z_min=0.03, margin_s=0.5, min_segment_s=2.0)
