@@ -22,26 +22,37 @@ import argparse
 import datetime as dt
 import json
 import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, load_vehicle
+from companion.config import load_vehicle
 from companion.embedded import default_vehicle
+from companion.errors import CompanionError
 from companion.explore.active import ENVIRONMENT
 from companion.flight.loop import FlightError
-from companion.link.mavlink_link import LinkError, SigningKeyError
-from companion.modes.demo import DemoError, DemoOptions, run_demo
+from companion.link.mavlink_link import LinkError
+from companion.modes.demo import DemoOptions, run_demo
 from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
 from companion.modes.fly import PATHS, FlyOptions, run_fly
 from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
 from companion.modes.train import KERNELS, TrainOptions, run_train
+from sim_autopilot.errors import SimAutopilotError
+from sysid.errors import SysidError
 from sysid.routines import RoutineError
-from sysid.signals import SignalError
 from windnav_config import add_config_dir_flag, use_config_dir
+
+
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a number > 0")
+    return value
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -101,16 +112,29 @@ def build_parser() -> argparse.ArgumentParser:
     _common(fly)
     fly.add_argument("--controller", choices=("pid", "mpcc"), default="pid")
     fly.add_argument("--path", choices=PATHS, default="square")
-    fly.add_argument("--speed", type=float, default=1.0, help="path speed [m/s]")
-    fly.add_argument("--altitude", type=float, default=1.0, help="flight altitude [m]")
+    fly.add_argument("--speed", type=positive, default=1.0, help="path speed [m/s]")
+    fly.add_argument("--altitude", type=positive, default=1.0, help="flight altitude [m]")
     fly.add_argument("--gp", type=Path, default=None, help="mpcc: GP wind map (gp.npz)")
+    fly.add_argument(
+        "--mpcc",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="mpcc: settings TOML (companion.mpcc.config.MpccConfig; default: its defaults)",
+    )
     fly.add_argument(
         "--constraints",
         choices=("chance", "ellipsoid"),
-        default="chance",
-        help="mpcc: obstacle constraints (Gaussian chance eq. 3-26, or ellipsoid)",
+        default=None,
+        help="mpcc: obstacle constraints, Gaussian chance eq. 3-26 or ellipsoid "
+        "(default: the settings', chance)",
     )
-    fly.add_argument("--delta", type=float, default=0.05, help="mpcc: collision probability")
+    fly.add_argument(
+        "--delta",
+        type=float,
+        default=None,
+        help="mpcc: collision probability (default: the settings', 0.05)",
+    )
     fly.add_argument("--no-obstacle", action="store_true", help="without the obstacle at 0,0")
     fly.add_argument(
         "--no-compile",
@@ -201,8 +225,8 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-initial", type=int, default=10, help="active: initial points (10)")
     p.add_argument("--points", type=int, default=10, help="active: points per iteration (10)")
     p.add_argument("--radius", type=float, default=2.0, help="active: suppression radius [m]")
-    p.add_argument("--speed", type=float, default=2.0, help="flight speed [m/s]")
-    p.add_argument("--altitude", type=float, default=1.0, help="flight altitude [m]")
+    p.add_argument("--speed", type=positive, default=2.0, help="flight speed [m/s]")
+    p.add_argument("--altitude", type=positive, default=1.0, help="flight altitude [m]")
     p.add_argument(
         "--bounds",
         type=float,
@@ -297,6 +321,7 @@ def _fly(args: argparse.Namespace) -> dict[str, Any]:
             altitude=args.altitude,
             progress=not args.no_progress,
             gp=args.gp,
+            mpcc=args.mpcc,
             constraints=args.constraints,
             delta=args.delta,
             obstacle=not args.no_obstacle,
@@ -411,22 +436,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("companion: interrupted; flight log finalised", file=sys.stderr)
         return 0
-    except (
-        ConfigError,
-        SigningKeyError,
-        FileExistsError,
-        ValueError,
-        SignalError,
-        DemoError,
-    ) as exc:
-        print(f"companion: {exc}", file=sys.stderr)
-        return 2
-    except NotImplementedError as exc:
-        print(f"companion {args.mode}: {exc}", file=sys.stderr)
-        return 2
     except (LinkError, FlightError, RoutineError) as exc:
         print(f"companion {args.mode}: flight failed: {exc}", file=sys.stderr)
         return 1
+    except (CompanionError, SysidError, SimAutopilotError) as exc:  # anything else is a bug
+        print(f"companion {args.mode}: {exc}", file=sys.stderr)
+        return 2
     text = json.dumps(results, indent=2)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

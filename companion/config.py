@@ -2,7 +2,9 @@
 
 Every table is loaded into a frozen dataclass. A missing key, an unknown key, a wrong type or
 a value outside its allowed range raises :class:`ConfigError` naming the file, the key, the
-value and the allowed range. Ranges live in each field's metadata (``bounded(lo, hi)``).
+value and the allowed range. Ranges live in each field's metadata (``bounded(lo, hi)``); a
+rule across keys lives in the class's ``__post_init__``, which raises :class:`ConfigError`
+naming the keys (the loader adds the file and the table).
 
 The emulator has its own loader (``sim_autopilot.config``) on purpose: the emulator must stay
 replaceable by a real PX4, so the two packages share files, not code.
@@ -19,10 +21,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from companion.errors import CompanionError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(CompanionError, ValueError):
     """A configuration file is malformed; the message names file, key, value and range."""
 
 
@@ -95,7 +99,10 @@ def _build(cls: type[T], table: Mapping[str, Any], where: str) -> T:
             values[name] = f.default_factory()
         else:
             raise ConfigError(f"{where or 'top level'}: missing key '{name}'")
-    return cls(**values)
+    try:
+        return cls(**values)
+    except ConfigError as exc:  # a rule across keys, checked by the class's __post_init__
+        raise ConfigError(f"{where.lstrip('.') or 'top level'}: {exc}") from None
 
 
 def from_table(cls: type[T], table: Mapping[str, Any], source: str) -> T:

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion.link.mavlink_link import LinkError
 from windnav_config import config_path
 
 log = logging.getLogger(__name__)
@@ -100,7 +101,7 @@ class EmulatorProcess:
             if not line:
                 break
         self.stop()
-        raise RuntimeError(f"the emulator did not start (exit code {proc.returncode})")
+        raise LinkError(f"the emulator did not start (exit code {proc.returncode})")
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
         """SIGINT, then wait (kill after ``timeout_s``); returns the exit code."""

@@ -25,8 +25,9 @@ from types import FrameType
 
 import numpy as np
 
-from sim_autopilot.config import ConfigError, load_emulator
-from sim_autopilot.mavlink.faults import FaultConfigError, FaultInjector, LinkFaults
+from sim_autopilot.config import load_emulator
+from sim_autopilot.errors import SimAutopilotError
+from sim_autopilot.mavlink.faults import FaultInjector, LinkFaults
 from sim_autopilot.mavlink.signing import (
     Signing,
     SigningKeyError,
@@ -34,7 +35,7 @@ from sim_autopilot.mavlink.signing import (
     load_signing_key,
     parse_endpoint_address,
 )
-from sim_autopilot.mavlink.transport import EndpointError, UdpTransport
+from sim_autopilot.mavlink.transport import UdpTransport
 from sim_autopilot.recording import TruthRecorder
 from sim_autopilot.runtime import Emulator, RunOptions
 from sim_autopilot.wind.config import load_wind
@@ -198,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_emulator(args.emulator or Path(config_path("emulator", "default.toml")))
         wind = load_wind(args.wind if args.wind is not None else Path(cfg.wind.file))
         transport = UdpTransport(args.listen, faults=_faults(args), signing=_signing(args))
-    except (ConfigError, EndpointError, FaultConfigError, SigningKeyError, ValueError) as exc:
+    except SimAutopilotError as exc:  # anything else is a bug: it shows its traceback
         print(f"sim-autopilot: {exc}", file=sys.stderr)
         return 2
     if transport.signing is not None:
@@ -229,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scheme = transport.scheme
         print(f"listening {scheme}://{transport.host}:{port}", flush=True)
         emulator.run(lambda: stopping, args.duration)
-    except (FileExistsError, OSError, ValueError) as exc:
+    except SimAutopilotError as exc:
         print(f"sim-autopilot: {exc}", file=sys.stderr)
         return 2
     finally:

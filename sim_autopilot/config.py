@@ -18,10 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from sim_autopilot.errors import SimAutopilotError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(SimAutopilotError, ValueError):
     """A configuration file is malformed; the message names file, key, value and range."""
 
 

@@ -23,6 +23,8 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from sim_autopilot.errors import SimAutopilotError
+
 TRUTH_TOPIC = "/truth/flightlog"
 EVENTS_TOPIC = "/events"
 FLUSH_PERIOD_NS = 1_000_000_000  # close a chunk at least every simulated second
@@ -80,6 +82,10 @@ _EVENT_SCHEMA = {
 }
 
 
+
+class RecordError(SimAutopilotError, OSError):
+    """The truth recording cannot be written (it exists and no ``--force``, no such folder)."""
+
 class _UnbufferedFile:
     """A write-only file without a user-space buffer: what the writer writes is in the OS."""
 
@@ -119,7 +125,9 @@ class TruthRecorder:
         try:
             raw = io.FileIO(self.path, "w" if self._force else "x")
         except FileExistsError:
-            raise FileExistsError(f"{self.path}: exists; pass --force to overwrite") from None
+            raise RecordError(f"{self.path}: exists; pass --force to overwrite") from None
+        except OSError as exc:
+            raise RecordError(f"{self.path}: cannot write: {exc.strerror}") from None
         self._fh = _UnbufferedFile(raw)
         writer = Writer(self._fh, chunk_size=64 * 1024, compression=CompressionType.NONE)
         writer.start(profile="", library="windnav sim_autopilot")

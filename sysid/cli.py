@@ -27,13 +27,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from companion.config import ConfigError, load_vehicle
+from companion.config import load_vehicle
+from companion.errors import CompanionError
+from companion.flight.loop import FlightError
+from companion.link.mavlink_link import LinkError
+from sim_autopilot.errors import SimAutopilotError
 from sysid.discrepancy.cli import add_parser as add_diagnose_parser
 from sysid.discrepancy.cli import run_diagnose
-from sysid.fit.goodness import FitError
+from sysid.errors import SysidError
 from sysid.identify import PARTS, FitOptions, Identification, IdentifyError, identify
 from sysid.logs import RepairPolicy
 from sysid.report import read_truth, table_1_1, table_1_3, write_outputs
+from sysid.routines import RoutineError
 
 log = logging.getLogger("sysid")
 
@@ -172,19 +177,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"sysid {args.command}: interrupted", file=sys.stderr)
         return EXIT_OK
-    except (ConfigError, IdentifyError, FitError, FileExistsError) as exc:
-        print(f"sysid {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except ValueError as exc:  # FlightLogError, MapError, McapReadError name file and problem
+    except (LinkError, FlightError, RoutineError) as exc:  # of a reproduction flight
+        print(f"sysid {args.command}: flight failed: {exc}", file=sys.stderr)
+        return EXIT_FLIGHT
+    except (CompanionError, SimAutopilotError, SysidError) as exc:  # else a bug: a traceback
         hint = " (option --allow-truncated)" if "allow_truncated" in str(exc) else ""
         print(f"sysid {args.command}: error: {exc}{hint}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as exc:
-        print(f"sysid {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except RuntimeError as exc:  # LinkError, FlightError, RoutineError of a reproduction flight
-        print(f"sysid {args.command}: flight failed: {exc}", file=sys.stderr)
-        return EXIT_FLIGHT
 
 
 def entry() -> None:

@@ -79,6 +79,7 @@ from companion.config import (
     from_table,
 )
 from companion.telemetry.flightlog import FlightLog, FlightLogError
+from sysid.errors import SysidError
 from sysid.fit import (
     FitError,
     FoptdFit,
@@ -139,7 +140,7 @@ THRUST_VALID = (0.02, 0.98)
 """Thrust commands outside this range (idle, saturated) are not used [-]."""
 
 
-class IdentifyError(ValueError):
+class IdentifyError(SysidError, ValueError):
     """Inputs ``sysid fit`` cannot work with (no logs, grids that differ, ...)."""
 
 

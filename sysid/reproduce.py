@@ -56,6 +56,7 @@ from companion.config import load_vehicle
 from companion.embedded import default_emulator, default_vehicle
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, SysidOptions, run_sysid
+from sysid.errors import SysidError
 from sysid.identify import FitOptions, Identification, identify
 from sysid.report import read_truth, table_1_1, table_1_3, write_outputs
 
@@ -71,7 +72,7 @@ ATTITUDE_DURATION_S = 40.0
 THRUST_DURATION_S = 40.0
 
 
-class ReproduceError(ValueError):
+class ReproduceError(SysidError, ValueError):
     """The reproduction cannot start (unknown table, unusable emulator file, ...)."""
 
 

@@ -31,6 +31,7 @@ from companion.flight.loop import FlightError, FlightLoop
 from companion.link.thrust import thrust_acceleration, thrust_command
 from companion.model.quadrotor import IU_PITCH, IU_ROLL, IU_THRUST, G, NominalModel
 from companion.state import VehicleState
+from sysid.errors import SysidError
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +39,7 @@ Signal = Callable[[float], float]
 AXES = {"roll": IU_ROLL, "pitch": IU_PITCH}
 
 
-class RoutineError(RuntimeError):
+class RoutineError(SysidError, RuntimeError):
     """A routine was refused (e.g. a thrust wave on a real vehicle) or left its safe box."""
 
 

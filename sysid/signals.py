@@ -29,6 +29,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sysid.errors import SysidError
+
 FloatArray = NDArray[np.float64]
 
 AMPLITUDE_RANGE_DEG: tuple[float, float] = (12.0, 24.0)
@@ -38,7 +40,7 @@ F_MAX_LIMIT_HZ = 0.5
 """Highest allowed RBS switching frequency [Hz] (thesis: "up to 0.5 Hz")."""
 
 
-class SignalError(ValueError):
+class SignalError(SysidError, ValueError):
     """An excitation parameter is out of range; the message names it and the allowed range."""
 
 

@@ -38,6 +38,8 @@ from typing import Final, Literal, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.errors import CompanionError
+
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
@@ -52,7 +54,7 @@ EXACT_TSP_MAX_POINTS: Final = 12
 """Largest number of points (excluding the start) ordered by the exact solver."""
 
 
-class ExploreError(ValueError):
+class ExploreError(CompanionError, ValueError):
     """Bad exploration arguments (bounds, sizes, shapes); the message carries the value."""
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.base import Controller, finite_or
+from companion.errors import CompanionError
 from companion.link.mavlink_link import LinkError, MavlinkLink
 from companion.state import VehicleState
 from companion.telemetry.sink import TelemetrySink
@@ -27,7 +28,7 @@ G = 9.81
 SEVERITY_LEVEL = {0: "error", 1: "error", 2: "error", 3: "error", 4: "warning", 5: "info"}
 
 
-class FlightError(RuntimeError):
+class FlightError(CompanionError, RuntimeError):
     """A flight phase did not complete (timeout, refusal)."""
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import ThrustParams
+from companion.errors import CompanionError
 from companion.model.quadrotor import IVX, IVY, NominalModel
 from companion.telemetry.flightlog import FlightLog, hold_previous
 
@@ -57,7 +58,7 @@ STATE_COLUMNS: Final = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")
 Downsample = Literal["mean", "pick"]
 
 
-class DisturbanceError(ValueError):
+class DisturbanceError(CompanionError, ValueError):
     """The log cannot give disturbance samples (too short, no airborne data, bad argument)."""
 
 

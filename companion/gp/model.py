@@ -53,6 +53,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from companion.errors import CompanionError
+
 FloatArray = NDArray[np.float64]
 Kernel = Literal["rbf", "matern15"]
 KERNELS: Final = ("rbf", "matern15")
@@ -72,7 +74,7 @@ OpenBLAS's multithreading threshold for n <= 32, so a busy second core cannot st
 (measured: the whole 1681-point grid in 0.9 ms in blocks, 1 to 19 ms in one product)."""
 
 
-class GPMapError(ValueError):
+class GPMapError(CompanionError, ValueError):
     """A GP map file or array set is malformed; the message names the field and the problem."""
 
 

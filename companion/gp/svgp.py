@@ -52,6 +52,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from scipy.cluster.vq import kmeans2
 
+from companion.errors import CompanionError
 from companion.gp.model import KERNELS, Kernel
 
 log = logging.getLogger(__name__)
@@ -64,7 +65,7 @@ SAMPLES_PER_ITERATION = 300
 """Samples one exploration iteration gives in the thesis (1196 in 4): estimates the count."""
 
 
-class GPTrainingError(ValueError):
+class GPTrainingError(CompanionError, ValueError):
     """Training data or configuration is unusable (shapes, too few samples, bad value)."""
 
 

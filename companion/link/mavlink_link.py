@@ -47,6 +47,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ThrustParams
+from companion.errors import CompanionError, UsageError
 from companion.link import frames
 from companion.link.thrust import thrust_command
 from companion.state import VehicleState
@@ -89,11 +90,11 @@ _BAD_DATA_REASONS = (
 )
 
 
-class LinkError(RuntimeError):
+class LinkError(CompanionError, RuntimeError):
     """The autopilot could not be reached or stopped answering."""
 
 
-class SigningKeyError(ValueError):
+class SigningKeyError(CompanionError, ValueError):
     """A signing key file is malformed or readable by others."""
 
 
@@ -105,7 +106,7 @@ def parse_url(url: str) -> tuple[str, str, int]:
     except ValueError:
         port = None
     if parsed.scheme not in ("udpin", "udpout") or not parsed.hostname or port is None:
-        raise ValueError(
+        raise UsageError(
             f"connection URL {url!r}: expected udpin://HOST:PORT or udpout://HOST:PORT"
         )
     return parsed.scheme, parsed.hostname, port

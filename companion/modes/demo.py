@@ -28,6 +28,7 @@ from typing import Any
 
 from companion.config import load_vehicle
 from companion.embedded import default_emulator, wind_file
+from companion.errors import CompanionError
 from companion.modes.explore import ExploreOptions, run_explore
 from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.reproduce_ch3 import markdown as ch3_markdown
@@ -40,7 +41,7 @@ FIELD = "crossing_fans"
 THRESHOLD = 1.5  # the thesis' threshold for the crossing fans [m/s^2]
 
 
-class DemoError(RuntimeError):
+class DemoError(CompanionError, RuntimeError):
     """The demo cannot start (e.g. the results folder exists)."""
 
 

@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from companion.config import load
 from companion.control.base import HoldReference
 from companion.control.pid import PositionPID
+from companion.errors import UsageError
 from companion.flight import mission
 from companion.flight.loop import FlightLoop
 from companion.gp.model import GPMap
@@ -70,8 +72,9 @@ class FlyOptions:
     altitude: float = 1.0
     progress: bool = True
     gp: FsPath | None = None
-    constraints: str = "chance"
-    delta: float = 0.05
+    mpcc: FsPath | None = None  # MPCC settings (TOML of MpccConfig); None: the defaults
+    constraints: str | None = None  # None: the MPCC settings' ("chance" by default)
+    delta: float | None = None  # None: the MPCC settings' (0.05 by default)
     obstacle: bool = True
     compile: bool = True
 
@@ -114,13 +117,15 @@ def fly_reference(
 
 
 def _mpcc_controller(options: FlyOptions, path: Path, model: NominalModel) -> MpccController:
-    if options.constraints not in CONSTRAINTS:
-        raise ValueError(f"constraints {options.constraints!r}: allowed {list(CONSTRAINTS)}")
-    if not 0.0 < options.delta < 0.5:
-        raise ValueError(f"delta = {options.delta!r}: allowed (0, 0.5)")
-    config = dataclasses.replace(
-        MpccConfig(), constraint=CONSTRAINTS[options.constraints], delta=options.delta
-    )
+    config = load(MpccConfig, options.mpcc) if options.mpcc is not None else MpccConfig()
+    if options.constraints is not None:
+        if options.constraints not in CONSTRAINTS:
+            raise UsageError(f"constraints {options.constraints!r}: allowed {list(CONSTRAINTS)}")
+        config = dataclasses.replace(config, constraint=CONSTRAINTS[options.constraints])
+    if options.delta is not None:
+        if not 0.0 < options.delta < 0.5:
+            raise UsageError(f"delta = {options.delta!r}: allowed (0, 0.5)")
+        config = dataclasses.replace(config, delta=options.delta)
     gp = GPMap.load(options.gp) if options.gp is not None else None
     ctrl = MpccController(
         path,
@@ -176,7 +181,7 @@ def _fly_mpcc(
 def run_fly(options: FlyOptions) -> dict[str, Any]:
     """Fly the mission; returns the machine-readable results."""
     if options.controller not in ("pid", "mpcc"):
-        raise ValueError(f"controller {options.controller!r}: allowed 'pid', 'mpcc'")
+        raise UsageError(f"controller {options.controller!r}: allowed 'pid', 'mpcc'")
     path = make_path(options.path, options.altitude)
     vehicle = options.session.vehicle
     model = NominalModel.from_vehicle(vehicle)
@@ -260,8 +265,9 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
 def _mpcc_figures(ctrl: MpccController, options: FlyOptions) -> dict[str, Any]:
     s = ctrl.stats
     return {
-        "constraints": options.constraints,
-        "delta": options.delta,
+        "constraints": {v: k for k, v in CONSTRAINTS.items()}[ctrl.config.constraint],
+        "delta": ctrl.config.delta,
+        "mpcc": str(options.mpcc) if options.mpcc else None,
         "prediction_rmse_m": ctrl.predictions.rmse(ctrl.N),
         "prediction_rmse_1step_m": ctrl.predictions.rmse(1),
         "solve_ms": {

@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import VehicleParams
+from companion.errors import CompanionError
 from companion.explore.active import ENVIRONMENT, Bounds, candidate_grid
 from companion.gp.disturbance import DisturbanceError, DisturbanceSamples, disturbance_samples
 from companion.gp.model import OUTPUTS, GPMap, Kernel
@@ -71,7 +72,7 @@ PREDICT_REPEATS: Final = 7
 """Whole-grid predictions timed; the median is reported."""
 
 
-class TrainModeError(ValueError):
+class TrainModeError(CompanionError, ValueError):
     """Unusable training input (no file, no offboard data, unknown kernel); names the input."""
 
 

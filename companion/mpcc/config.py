@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from companion.config import bounded
+from companion.config import ConfigError, bounded
 
 ConstraintKind = Literal["gaussian", "ellipsoidal"]
 
@@ -88,8 +88,9 @@ class MpccBounds:
 
     def __post_init__(self) -> None:
         if not self.thrust_min < self.thrust_max:
-            raise ValueError(
-                f"thrust bounds [{self.thrust_min!r}, {self.thrust_max!r}] m/s^2: need min < max"
+            raise ConfigError(
+                f"thrust_min = {self.thrust_min!r}, thrust_max = {self.thrust_max!r} m/s^2: "
+                "need thrust_min < thrust_max"
             )
 
     @property
@@ -155,9 +156,9 @@ class MpccConfig:
 
     def __post_init__(self) -> None:
         if self.kernel not in ("rbf", "matern15"):
-            raise ValueError(f"kernel = {self.kernel!r}: allowed values are ['rbf', 'matern15']")
+            raise ConfigError(f"kernel = {self.kernel!r}: allowed values are ['rbf', 'matern15']")
         if self.constraint not in ("gaussian", "ellipsoidal"):
-            raise ValueError(
+            raise ConfigError(
                 f"constraint = {self.constraint!r}: allowed values are ['gaussian', 'ellipsoidal']"
             )
 

@@ -22,6 +22,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.errors import CompanionError
+
 FloatArray = NDArray[np.float64]
 
 REQUIRED_COLUMNS: tuple[str, ...] = (
@@ -69,7 +71,7 @@ TIME_TOL_S = 1e-9
 """Grid points within this of a sample time [s] count as at that sample (zero-order hold)."""
 
 
-class FlightLogError(ValueError):
+class FlightLogError(CompanionError, ValueError):
     """A flight log (table, CSV or recording) is malformed; the message names what and where."""
 
 

@@ -31,6 +31,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 
+from companion.errors import CompanionError
 from companion.telemetry import schemas
 from companion.telemetry.flightlog import (
     ALL_COLUMNS,
@@ -55,7 +56,7 @@ ROW_TOPIC = "/truth/flightlog"
 """Topic of JSON rows keyed by the flight-log column names (the emulator's truth recording)."""
 
 
-class McapReadError(ValueError):
+class McapReadError(CompanionError, ValueError):
     """An MCAP file is corrupt or not an MCAP file; the message names the file and offset."""
 
 

@@ -29,6 +29,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 from numpy.typing import ArrayLike
 
+from companion.errors import CompanionError
 from companion.state import VehicleState
 from companion.telemetry import schemas
 from companion.telemetry.schemas import MessageSchema, t_to_ns
@@ -45,6 +46,10 @@ _COMPRESSION: dict[str, Any] = {
 DEFAULT_CHUNK_SIZE = 32 * 1024
 """Uncompressed chunk size [bytes]: about one second of telemetry at 50 Hz."""
 
+
+
+class RecordExistsError(CompanionError, FileExistsError):
+    """The flight log to write exists already and ``force`` was not given."""
 
 class _UnbufferedFile:
     """A write-only file with no user-space buffer: a finished chunk is in the OS at once."""
@@ -155,7 +160,7 @@ class McapRecorder:
         try:
             raw = io.FileIO(self.file_path, "w" if force else "x")
         except FileExistsError:
-            raise FileExistsError(
+            raise RecordExistsError(
                 f"{self.file_path} exists: refusing to overwrite a flight log "
                 "(pass force=True to replace it)"
             ) from None

@@ -27,6 +27,7 @@ from typing import Any, Literal, Self
 import zenoh
 from numpy.typing import ArrayLike
 
+from companion.errors import CompanionError, UsageError
 from companion.state import VehicleState
 from companion.telemetry import schemas
 
@@ -36,7 +37,7 @@ KEY_PREFIX = "windnav"
 _VEHICLE_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
-class BusError(RuntimeError):
+class BusError(CompanionError, RuntimeError):
     """The zenoh session could not be opened or used (bad endpoint, closed, not open)."""
 
 
@@ -60,15 +61,15 @@ class BusConfig:
 
     def __post_init__(self) -> None:
         if not _VEHICLE_RE.match(self.vehicle):
-            raise ValueError(
+            raise UsageError(
                 f"vehicle name {self.vehicle!r}: use letters, digits, '_', '-', '.' only"
             )
         if self.mode not in ("peer", "client"):
-            raise ValueError(f"zenoh mode {self.mode!r}: use 'peer' or 'client'")
+            raise UsageError(f"zenoh mode {self.mode!r}: use 'peer' or 'client'")
         for name in ("connect", "listen"):
             eps = getattr(self, name)
             if isinstance(eps, str) or not all(isinstance(e, str) and "/" in e for e in eps):
-                raise ValueError(
+                raise UsageError(
                     f"{name}: expected a tuple of endpoints like tcp/host:port: {eps!r}"
                 )
 

@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim_autopilot.errors import SimAutopilotError
+
 RX = 0  # client -> emulator
 TX = 1  # emulator -> client
 DIRECTIONS = {RX: "rx", TX: "tx"}
@@ -52,7 +54,7 @@ Address = tuple[str, int]
 Datagram = tuple[bytes, Address]
 
 
-class FaultConfigError(ValueError):
+class FaultConfigError(SimAutopilotError, ValueError):
     """A link-fault parameter is out of range; the message names it, its value and the range."""
 
 

@@ -44,6 +44,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim_autopilot.errors import SimAutopilotError
+
 EPOCH_2015_S = 1_420_070_400  # 2015-01-01 00:00:00 UTC in Unix time [s]
 TICKS_PER_S = 100_000  # signing timestamps count 10 us
 ONE_MINUTE = 60 * TICKS_PER_S
@@ -61,7 +63,7 @@ Address = tuple[str, int]
 Stream = tuple[int, int, int]  # (system, component, link id)
 
 
-class SigningKeyError(ValueError):
+class SigningKeyError(SimAutopilotError, ValueError):
     """A signing key file is malformed or readable by others (the message never shows the key)."""
 
 
@@ -98,10 +100,10 @@ def frame_signature(key: bytes, frame: bytes) -> bytes:
 
 
 def parse_endpoint_address(text: str) -> Address:
-    """``HOST:PORT`` (for ``--allow-unsigned``) -> (host, port); ValueError if malformed."""
+    """``HOST:PORT`` (for ``--allow-unsigned``) -> (host, port); SigningKeyError if malformed."""
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"{text!r}: expected HOST:PORT with a port in 1..65535")
+        raise SigningKeyError(f"{text!r}: expected HOST:PORT with a port in 1..65535")
     return host, int(port)
 
 

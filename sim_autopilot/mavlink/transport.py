@@ -27,6 +27,7 @@ from urllib.parse import urlparse
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim_autopilot.errors import SimAutopilotError
 from sim_autopilot.mavlink.faults import RX, TX, FaultInjector
 from sim_autopilot.mavlink.signing import Signing
 
@@ -66,7 +67,7 @@ def classify_bad_data(reason: str) -> str:
     return MALFORMED
 
 
-class EndpointError(ValueError):
+class EndpointError(SimAutopilotError, ValueError):
     """A malformed endpoint URL."""
 
 
@@ -187,12 +188,16 @@ class UdpTransport:
         """Bind (udpin) or aim at the peer (udpout); returns the local port."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        if self.scheme == "udpin":
-            sock.bind((self.host, self.port))
-        else:
-            sock.bind(("0.0.0.0", 0))
-            self._fixed_peer = (socket.gethostbyname(self.host), self.port)
-            self._client(self._fixed_peer)
+        try:
+            if self.scheme == "udpin":
+                sock.bind((self.host, self.port))
+            else:
+                sock.bind(("0.0.0.0", 0))
+                self._fixed_peer = (socket.gethostbyname(self.host), self.port)
+                self._client(self._fixed_peer)
+        except OSError as exc:  # port in use, unknown host
+            sock.close()
+            raise EndpointError(f"{self.scheme}://{self.host}:{self.port}: {exc}") from None
         sock.setblocking(False)
         self._sock = sock
         port: int = sock.getsockname()[1]

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_autopilot.config import EffectsConfig, EmulatorConfig, ThrustTruth
+from sim_autopilot.errors import InputError
 from sim_autopilot.physics import effects as fx
 from sim_autopilot.physics.attitude import AttitudeLoop
 from sim_autopilot.physics.battery import Battery
@@ -310,16 +311,16 @@ class TruthVehicle:
         """Replace the battery by one at state of charge ``soc`` [0..1] (on the ground only:
         what an operator does between flights)."""
         if not (math.isfinite(soc) and 0.0 <= soc <= 1.0):
-            raise ValueError(f"soc = {soc!r}: allowed range [0, 1]")
+            raise InputError(f"soc = {soc!r}: allowed range [0, 1]")
         if not self.landed:
-            raise ValueError("battery swap refused: the vehicle is in the air")
+            raise InputError("battery swap refused: the vehicle is in the air")
         self._battery.soc = float(soc)
         self._battery.load(0.0)
 
     def set_payload(self, mass_kg: float) -> None:
         """Set the added mass [kg], from ``-0.5 * body.mass`` up; may change in flight."""
         if not (math.isfinite(mass_kg) and mass_kg >= -0.5 * self._m_body):
-            raise ValueError(
+            raise InputError(
                 f"payload = {mass_kg!r} kg: must be finite and >= {-0.5 * self._m_body} kg"
             )
         self._set_mass(float(mass_kg))

@@ -29,15 +29,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, load_vehicle
-from sim_autopilot.config import ConfigError as EmulatorConfigError
+from companion.config import load_vehicle
+from companion.errors import CompanionError
 from sim_autopilot.config import load_emulator
+from sim_autopilot.errors import SimAutopilotError
 from sysid.discrepancy.data import DataError, LogInput
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.extend import write_extended
 from sysid.discrepancy.modes import offboard_window
 from sysid.discrepancy.reporting import finding_line, summary_line, write_report
-from sysid.logs import FlightLogError, MapError, read_log
+from sysid.errors import SysidError
+from sysid.logs import read_log
 
 log = logging.getLogger("sysid.diagnose")
 
@@ -119,7 +121,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
             holdout=holdout,
             options=DiagnoseOptions(seed=args.seed),
         )
-    except (ConfigError, EmulatorConfigError, DataError, FlightLogError, MapError, OSError) as exc:
+    except (CompanionError, SimAutopilotError, SysidError) as exc:  # else a bug: a traceback
         print(f"sysid diagnose: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     paths = write_extended(d, out, str(args.vehicle), emulator)

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.telemetry.flightlog import FlightLog
+from sysid.errors import SysidError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -43,7 +44,7 @@ MAX_DELAY_S = 0.4
 seconds of a log are only the replay's warm-up (delay line, thrust lag)."""
 
 
-class DataError(ValueError):
+class DataError(SysidError, ValueError):
     """A log cannot be prepared for replay (no grid, no airborne span); names the log."""
 
 

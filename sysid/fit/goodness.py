@@ -11,10 +11,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sysid.errors import SysidError
+
 FloatArray = NDArray[np.float64]
 
 
-class FitError(ValueError):
+class FitError(SysidError, ValueError):
     """Data unfit for identification or evaluation; the root of the fit errors."""
 
 

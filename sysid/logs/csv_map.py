@@ -62,6 +62,7 @@ from companion.telemetry.flightlog import (
     FlightLogError,
     FloatArray,
 )
+from sysid.errors import SysidError
 from sysid.logs.repair import IntArray, RawTable
 from sysid.logs.ulog import euler_zxy_from_quaternion
 
@@ -84,7 +85,7 @@ _COLUMN_KEYS = {"source", "scale", "offset", "sign", "unit", "range", "valid", "
 _TOP_KEYS = {"map", "time", "quaternion", "columns"}
 
 
-class MapError(ValueError):
+class MapError(SysidError, ValueError):
     """A column-mapping file is malformed, or does not fit the CSV it is applied to."""
 
 
