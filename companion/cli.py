@@ -192,6 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="table-3-2: chance-constraint Monte Carlo flights (>= 50 for the check)",
     )
+    rep.add_argument(
+        "--emulator", type=Path, default=None, help="table-1-x: emulator truth file to fly"
+    )
+    rep.add_argument(
+        "--config", type=Path, default=None, help="table-1-x: the companion's prior vehicle file"
+    )
+    rep.add_argument("--force", action="store_true", help="table-1-x: overwrite flight logs")
     rep.add_argument("--no-progress", action="store_true")
     rep.add_argument("--json", type=Path, default=None, metavar="OUT")
     rep.add_argument("-v", "--verbose", action="store_true")
@@ -408,8 +415,16 @@ def _reproduce(args: argparse.Namespace) -> dict[str, Any]:
     out = args.out
     if out is None:
         out = Path("results") / f"reproduce-{args.table}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    given = {"emulator": args.emulator, "vehicle": args.config}
     return reproduce(
-        args.table, out, args.seed, args.quick, args.flights, progress=not args.no_progress
+        args.table,
+        out,
+        args.seed,
+        args.quick,
+        args.flights,
+        progress=not args.no_progress,
+        paths={k: v for k, v in given.items() if v is not None},
+        force=args.force,
     )
 
 

@@ -1,10 +1,9 @@
-"""``sysid``: identify the vehicle from flight logs, or reproduce the thesis' tables.
+"""``sysid``: identify the vehicle from flight logs, or diagnose what the simulation gets wrong.
 
     sysid fit --vehicle V.toml --train LOG... [--validate LOG...] [--map M.toml] --out DIR
               [--dt 0.02] [--thrust-form exact|eq_1_12] [--max-delay 0.3]
               [--only roll pitch thrust] [--truth EMULATOR.toml] [--allow-truncated]
-    sysid reproduce table-1-1|table-1-3 [--out DIR] [--seed N] [--quick]
-              [--emulator E.toml] [--vehicle V.toml] [--force]
+    sysid diagnose --vehicle V.toml [--emulator E.toml] --train LOG... --validate LOG... --out DIR
 
 ``fit`` reads every log (MCAP, PX4 ULog, CSV: a flight-log header, or any header through
 ``--map``), decides per log what it identifies (metadata of our recordings, else excitation
@@ -14,14 +13,14 @@ copied from ``--vehicle``, and say so), ``DIR/fit.json``, ``DIR/report.md`` and 
 
 Exit codes: 0 everything asked for was identified; 3 some part could not be identified (the
 outputs are written, the reasons printed); 2 bad arguments, configuration or log (nothing
-written; the message names the file and the problem); 1 a reproduction flight failed.
-Ctrl-C stops with exit code 0. Progress goes to stderr (``-q`` silences it).
+written; the message names the file and the problem). Ctrl-C stops with exit code 0.
+Progress goes to stderr (``-q`` silences it). The thesis' Tables 1-1 and 1-3, which fly the
+emulator, are ``companion reproduce table-1-1|table-1-3`` (sysid flies nothing itself).
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import logging
 import sys
 from collections.abc import Sequence
@@ -29,20 +28,17 @@ from pathlib import Path
 
 from companion.config import load_vehicle
 from companion.errors import CompanionError
-from companion.flight.loop import FlightError
-from companion.link.mavlink_link import LinkError
 from sim_autopilot.errors import SimAutopilotError
 from sysid.discrepancy.cli import add_parser as add_diagnose_parser
 from sysid.discrepancy.cli import run_diagnose
 from sysid.errors import SysidError
 from sysid.identify import PARTS, FitOptions, Identification, IdentifyError, identify
 from sysid.logs import RepairPolicy
-from sysid.report import read_truth, table_1_1, table_1_3, write_outputs
-from sysid.routines import RoutineError
+from sysid.report import read_truth, write_outputs
 
 log = logging.getLogger("sysid")
 
-EXIT_OK, EXIT_FLIGHT, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
+EXIT_OK, EXIT_USAGE, EXIT_PARTIAL = 0, 2, 3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,16 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="use the complete part of a truncated MCAP file (reported)",
     )
     add_diagnose_parser(sub)
-    rep = sub.add_parser("reproduce", help="fly the emulator and reproduce a thesis table")
-    rep.add_argument("table", choices=("table-1-1", "table-1-3"))
-    rep.add_argument("--out", type=Path, default=None, help="default results/sysid/<table>-<time>")
-    rep.add_argument("--seed", type=int, default=0, help="training seed (validation: seed + 1)")
-    rep.add_argument(
-        "--quick", action="store_true", help="fewer masses and a small battery for the hovers"
-    )
-    rep.add_argument("--emulator", type=Path, default=None, help="emulator truth file")
-    rep.add_argument("--vehicle", type=Path, default=None, help="companion's prior vehicle file")
-    rep.add_argument("--force", action="store_true", help="overwrite flight logs in --out")
     return parser
 
 
@@ -138,30 +124,6 @@ def _fit(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _reproduce(args: argparse.Namespace) -> int:
-    from sysid import reproduce as rp  # flies the emulator: the composition part
-
-    out = args.out
-    if out is None:
-        stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        out = Path("results") / "sysid" / f"{args.table}-{stamp}"
-    given = {"emulator": args.emulator, "vehicle": args.vehicle}
-    opts = rp.ReproduceOptions(
-        **{k: v for k, v in given.items() if v is not None},
-        table=args.table,
-        out=out,
-        seed=args.seed,
-        quick=args.quick,
-        force=args.force,
-        progress=not args.quiet,
-    )
-    ident, summary = rp.run_reproduce(opts, say=log.info)
-    truth = read_truth(opts.emulator)
-    print(table_1_1(ident, truth) if args.table == "table-1-1" else table_1_3(ident))
-    print(f"wall time {summary['timings_s']['total']:.1f} s; wrote {summary['table_md']}")
-    return EXIT_PARTIAL if ident.not_identified else EXIT_OK
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
@@ -171,15 +133,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "fit":
             return _fit(args)
-        if args.command == "diagnose":
-            return run_diagnose(args)
-        return _reproduce(args)
+        return run_diagnose(args)
     except KeyboardInterrupt:
         print(f"sysid {args.command}: interrupted", file=sys.stderr)
         return EXIT_OK
-    except (LinkError, FlightError, RoutineError) as exc:  # of a reproduction flight
-        print(f"sysid {args.command}: flight failed: {exc}", file=sys.stderr)
-        return EXIT_FLIGHT
     except (CompanionError, SimAutopilotError, SysidError) as exc:  # else a bug: a traceback
         hint = " (option --allow-truncated)" if "allow_truncated" in str(exc) else ""
         print(f"sysid {args.command}: error: {exc}{hint}", file=sys.stderr)

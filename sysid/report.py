@@ -131,7 +131,7 @@ def identified_values(ident: Identification) -> dict[str, float | None]:
     if ident.thrust is not None:
         m = ident.thrust.map
         out["a_T"], out["T_h"] = m.a_T, m.T_h
-        out["b_T"] = None if ident.thrust.b_T_note.startswith("held at the prior") else m.b_T
+        out["b_T"] = None if ident.thrust.b_T_from_prior else m.b_T
     return out
 
 
@@ -299,6 +299,7 @@ def _thrust_json(t: ThrustResult) -> dict[str, Any]:
             "source": t.source,
             "form": t.form,
             "b_T_note": t.b_T_note,
+            "b_T_from_prior": t.b_T_from_prior,
             "fit_validation": _num(t.fit_validation),
             "rmse_validation": _num(t.rmse_validation),
             "validation_kind": t.validation_kind,

@@ -23,6 +23,7 @@ from companion.config import load_vehicle
 from companion.telemetry.flightlog import FlightLog
 from sysid.cli import main
 from sysid.fit import simulate_foptd
+from sysid.identify import FitOptions, identify
 from sysid.signals import random_binary_signal
 from tests.paths import ROOT, VEHICLE
 
@@ -67,11 +68,15 @@ def attitude_csv(
     return path
 
 
-def hover_csv(path: Path, mass: float, seed: int, seconds: float = 40.0) -> Path:
+def hover_csv(
+    path: Path, mass: float, seed: int, seconds: float = 40.0, drain: bool = True
+) -> Path:
     rng = np.random.default_rng(seed)
     n = round(seconds / DT)
     cols = _base(n)
     U = np.round(np.linspace(16.2, 14.3, n) - 0.3 * mass, 3)  # drain, and more sag when heavy
+    if not drain:
+        U = np.full(n, 15.5)
     T_d = G * (M_NOM + mass) / M_NOM
     cols["voltage"] = U
     cols["thrust_cmd"] = A_T * T_d + B_T * (U - U_REF) + T_H + rng.normal(0.0, 5e-4, n)
@@ -314,3 +319,22 @@ def test_axes_with_different_delays_share_one_in_the_vehicle_file(
         assert any(n.startswith(f"{axis}: its own best delay") for n in doc["notes"])
         assert a["vehicle_k"] != a["k"]
         assert getattr(vehicle.attitude, f"k_{axis}") == pytest.approx(a["vehicle_k"], rel=1e-5)
+
+
+@pytest.mark.parametrize("drains", [True, False])
+def test_b_T_from_the_prior_is_an_explicit_field(tmp_path: Path, drains: bool) -> None:
+    """Hover logs whose voltage drains identify b_T; a constant voltage holds the prior's, and
+    the vehicle file then lists it as copied (the field says so, not the note's wording)."""
+    paths = [
+        hover_csv(tmp_path / f"hover_{i}.csv", m, 30 + i, drain=drains)
+        for i, m in enumerate((0.0, 0.3, 0.6))
+    ]
+    prior = load_vehicle(VEHICLE)
+    ident = identify(FitOptions(vehicle=VEHICLE, train=tuple(paths), parts=("thrust",)), prior)
+    assert ident.thrust is not None
+    assert ident.thrust.b_T_from_prior is not drains
+    assert ("thrust.b_T" in ident.copied) is not drains
+    if drains:
+        assert ident.vehicle.thrust.b_T == pytest.approx(B_T, rel=0.02)
+    else:
+        assert ident.vehicle.thrust.b_T == prior.thrust.b_T

@@ -3,13 +3,13 @@
 "On emulator data with known truth: k within 2 %, tau within 10 %, delay within one sample
 (0.02 s grid), a_T, b_T, T_h within 5 %; roll and pitch validation fit >= 95 %."
 
-One campaign per module, flown by the command a user runs (``python -m sysid reproduce
-table-1-3 --quick``, lockstep, seeded): roll and pitch random binary signals, a thrust block
+One campaign per module, flown by the command a user runs (``companion reproduce table-1-3
+--quick``, lockstep, seeded): roll and pitch random binary signals, a thrust block
 wave and hover with weights (3 masses on a 0.5 Ah copy of the emulator file) for training;
 the same with another seed (and 2 other masses) for validation. The truth is read from the
 emulator files flown.
 
-Findings pinned here (documented in sysid/reproduce.py and sysid/identify.py):
+Findings pinned here (documented in companion/modes/reproduce_ch1.py and sysid/identify.py):
 
 - on the thesis' 0.02 s grid tau comes out 5-8 % short (k 0.3 % low): the companion sends at
   20 Hz, so a command sent at an odd multiple of 50 ms lies between two grid points and the
@@ -49,20 +49,20 @@ def truth_of(path: Path) -> dict[str, float]:
 
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    out = tmp_path_factory.mktemp("reproduce")
+    out = tmp_path_factory.mktemp("reproduce") / "chapter1"  # companion reproduce's layout
     proc = subprocess.run(
         [
             sys.executable,
             "-m",
-            "sysid",
-            "-q",
+            "companion",
             "reproduce",
             "table-1-3",
+            "--no-progress",
             "--quick",
             "--seed",
             str(SEED),
             "--out",
-            str(out),
+            str(out.parent),
         ],
         cwd=ROOT,
         capture_output=True,
@@ -126,7 +126,7 @@ def test_vehicle_file_and_tables(campaign: dict[str, Any], truth: dict[str, floa
     assert vehicle.body == load_vehicle(VEHICLE).body
     table = (out / "table-1-3.md").read_text()
     assert "91.16" in table and "emulator truth" in table and "Grid check" in table
-    assert "| training |" in campaign["stdout"]
+    assert "| training |" in table
 
 
 def test_tau_bias_is_the_20_ms_grid(campaign: dict[str, Any], truth: dict[str, float]) -> None:

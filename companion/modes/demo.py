@@ -75,7 +75,7 @@ def _say(text: str) -> None:
 
 def stage_sysid(out: Path, opts: DemoOptions) -> tuple[Path, str]:
     """Fly and fit; returns the identified vehicle file and the report section."""
-    from sysid.reproduce import ReproduceOptions, run_reproduce  # composition only
+    from companion.modes.reproduce_ch1 import ReproduceOptions, run_reproduce
 
     folder = out / "1-sysid"
     run_reproduce(
@@ -178,7 +178,7 @@ HIDDEN_TABLE = (
 
 def hidden_effect_emulator(src: Path, dst: Path) -> Path:
     """A copy of emulator file ``src`` with the demo's hidden effect switched on."""
-    from sysid.reproduce import quick_emulator  # copies with an absolute wind path
+    from companion.modes.reproduce_ch1 import quick_emulator  # with an absolute wind path
 
     quick_emulator(src, dst, capacity_Ah=1.0)
     dst.write_text(dst.read_text() + HIDDEN_TABLE)

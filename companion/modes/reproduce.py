@@ -12,29 +12,48 @@ Each writes markdown next to the thesis' numbers and JSON into ``--out`` (defaul
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from companion.errors import UsageError
 from companion.modes import reproduce_ch2, reproduce_ch3
+from companion.modes.reproduce_ch1 import ReproduceOptions, run_reproduce
 
 TABLES = ("table-1-1", "table-1-3", "table-2-1", "table-2-2", "table-2-3", "table-3-2", "all")
 
 
 def reproduce(
-    table: str, out: Path, seed: int, quick: bool, flights: int, progress: bool = True
+    table: str,
+    out: Path,
+    seed: int,
+    quick: bool,
+    flights: int,
+    progress: bool = True,
+    paths: Mapping[str, Path] | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
-    """Regenerate ``table`` (see :data:`TABLES`) into ``out``; returns a summary."""
+    """Regenerate ``table`` (see :data:`TABLES`) into ``out``; returns a summary.
+
+    ``paths`` may give the chapter-1 ``emulator`` truth and the companion's prior ``vehicle``
+    (default: the bundled files); ``force`` overwrites chapter-1 flight logs in ``out``.
+    """
     if table not in TABLES:
-        raise ValueError(f"table {table!r}: allowed {list(TABLES)}")
+        raise UsageError(f"table {table!r}: allowed {list(TABLES)}")
     out.mkdir(parents=True, exist_ok=True)
     done: dict[str, Any] = {"mode": "reproduce", "table": table, "seed": seed, "out": str(out)}
     if table in ("table-1-1", "table-1-3", "all"):
-        from sysid.reproduce import ReproduceOptions, run_reproduce
-
         which = "table-1-3" if table == "all" else table
+        chapter1: dict[str, Any] = dict(paths or {})
         _, summary = run_reproduce(
             ReproduceOptions(
-                table=which, out=out / "chapter1", seed=seed, quick=quick, progress=progress
+                table=which,
+                out=out / "chapter1",
+                seed=seed,
+                quick=quick,
+                progress=progress,
+                force=force,
+                **chapter1,
             ),
             say=print,
         )

@@ -1,9 +1,12 @@
-"""``sysid reproduce table-1-1|table-1-3``: fly the identification routines on the bundled
+"""``companion reproduce table-1-1|table-1-3``: fly the identification routines on the bundled
 emulator, identify, and set the result beside the thesis' tables and the emulator truth.
+
+This is composition (it flies the emulator through the companion's modes and fits with
+:mod:`sysid`), so it lives here and not in ``sysid``, which flies nothing itself.
 
 The flights are those of ``companion sysid`` (:func:`companion.modes.sysid_flights.run_sysid`),
 each one a fresh bundled emulator in lockstep (a full battery, deterministic for a seed), flown
-with the companion's nominal vehicle (``--vehicle``) against the truth of ``--emulator``:
+with the companion's nominal vehicle (``--config``) against the truth of ``--emulator``:
 
 - training set, seed ``N``: roll and pitch random binary signals (40 s), a thrust block wave,
   and hover with weights over :data:`TRAIN_MASSES` (the thesis' steps from minus the on-board
@@ -54,9 +57,9 @@ from typing import Any
 
 from companion.config import load_vehicle
 from companion.embedded import default_emulator, default_vehicle
+from companion.errors import UsageError
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, SysidOptions, run_sysid
-from sysid.errors import SysidError
 from sysid.identify import FitOptions, Identification, identify
 from sysid.report import read_truth, table_1_1, table_1_3, write_outputs
 
@@ -72,13 +75,9 @@ ATTITUDE_DURATION_S = 40.0
 THRUST_DURATION_S = 40.0
 
 
-class ReproduceError(SysidError, ValueError):
-    """The reproduction cannot start (unknown table, unusable emulator file, ...)."""
-
-
 @dataclass(frozen=True, slots=True)
 class ReproduceOptions:
-    """What ``sysid reproduce`` flies and where it writes."""
+    """What ``companion reproduce table-1-1|table-1-3`` flies and where it writes."""
 
     table: str
     out: Path
@@ -100,7 +99,7 @@ def quick_emulator(src: Path, dst: Path, capacity_Ah: float = QUICK_CAPACITY_AH)
         wind_rel = doc["wind"]["file"]
         doc["battery"]["capacity_Ah"]
     except (KeyError, TypeError):
-        raise ReproduceError(f"{src}: needs [battery] capacity_Ah and [wind] file") from None
+        raise UsageError(f"{src}: needs [battery] capacity_Ah and [wind] file") from None
     wind_abs = (src.parent / str(wind_rel)).resolve()
 
     def in_section(section: str, key: str, value: str, body: str) -> str:
@@ -109,20 +108,20 @@ def quick_emulator(src: Path, dst: Path, capacity_Ah: float = QUICK_CAPACITY_AH)
         )
         new, n = pat.subn(lambda m: m.group(1) + value + m.group(3), body, count=1)
         if n != 1:
-            raise ReproduceError(f"{src}: cannot rewrite [{section}] {key}")
+            raise UsageError(f"{src}: cannot rewrite [{section}] {key}")
         return new
 
     text = in_section("battery", "capacity_Ah", repr(float(capacity_Ah)), text)
     text = in_section("wind", "file", json.dumps(str(wind_abs)), text)
     header = (
-        f"# Quick copy of {src} for `sysid reproduce --quick`: battery capacity_Ah = "
+        f"# Quick copy of {src} for `companion reproduce --quick`: battery capacity_Ah = "
         f"{capacity_Ah:g} (short hovers), wind file made absolute. Otherwise unchanged.\n"
     )
     dst.parent.mkdir(parents=True, exist_ok=True)
     dst.write_text(header + text)
     check = tomllib.loads(dst.read_text())
     if check["battery"]["capacity_Ah"] != float(capacity_Ah):
-        raise ReproduceError(f"{dst}: capacity_Ah not rewritten")
+        raise UsageError(f"{dst}: capacity_Ah not rewritten")
     return dst
 
 
@@ -215,7 +214,7 @@ def run_reproduce(
 ) -> tuple[Identification, dict[str, Any]]:
     """Fly, identify, write (module docstring). ``say`` gets the progress lines."""
     if opts.table not in TABLES:
-        raise ReproduceError(f"table {opts.table!r}: allowed {list(TABLES)}")
+        raise UsageError(f"table {opts.table!r}: allowed {list(TABLES)}")
     wall0 = time.monotonic()
     opts.out.mkdir(parents=True, exist_ok=True)
     emulator = opts.emulator.resolve()
@@ -229,7 +228,7 @@ def run_reproduce(
         val = _Set("validate", opts.seed + 1, VALIDATE_MASSES)
     truth = read_truth(emulator)
     if read_truth(hover_emulator) != truth:
-        raise ReproduceError(f"{hover_emulator}: attitude/thrust truth differs from {emulator}")
+        raise UsageError(f"{hover_emulator}: attitude/thrust truth differs from {emulator}")
     timings: dict[str, float] = {}
     train_paths, timings["fly_train"] = _fly(opts, train, emulator, hover_emulator, say)
     val_paths: list[Path] = []
@@ -255,7 +254,7 @@ def run_reproduce(
     doc = [
         f"# {heading}",
         "",
-        f"`sysid reproduce {opts.table}{' --quick' if opts.quick else ''} --seed {opts.seed}`: "
+        f"`companion reproduce {opts.table}{' --quick' if opts.quick else ''} --seed {opts.seed}`: "
         f"emulator truth `{emulator}`, companion prior `{opts.vehicle}`; training seed "
         f"{train.seed}, masses {list(train.masses)} kg"
         + (
