@@ -36,7 +36,7 @@ from companion.flight.loop import FlightError
 from companion.link.mavlink_link import LinkError
 from companion.modes.demo import DemoOptions, run_demo
 from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
-from companion.modes.fly import PATHS, FlyOptions, run_fly
+from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
 from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
@@ -110,7 +110,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="mode", required=True)
     fly = sub.add_parser("fly", help="fly a reference path")
     _common(fly)
-    fly.add_argument("--controller", choices=("pid", "mpcc"), default="pid")
+    fly.add_argument(
+        "--controller",
+        choices=tuple(CONTROLLERS),
+        default="pid",
+        help="pid or lqr: the path by time at --speed; mpcc: the GP-MPCC by progress",
+    )
     fly.add_argument("--path", choices=PATHS, default="square")
     fly.add_argument("--speed", type=positive, default=1.0, help="path speed [m/s]")
     fly.add_argument("--altitude", type=positive, default=1.0, help="flight altitude [m]")

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from companion.config import load_vehicle
+from companion.errors import UsageError
 from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.session import SessionOptions
 from companion.telemetry.mcap_reader import read_flight_log, read_recording
@@ -52,3 +53,25 @@ def test_same_seed_same_flight_log(square_flights: tuple[Path, dict[str, object]
         db = [(m.log_time_ns, m.data) for m in b.topic(topic)]
         assert len(da) > (500 if topic != "/events" else 5)
         assert da == db, topic
+
+
+def test_lqr_is_flyable_by_name(tmp_path: Path) -> None:
+    """``--controller lqr``: the registry's LQR flies the same square by time and lands."""
+    session = SessionOptions(
+        vehicle=load_vehicle(VEHICLE), seed=1, record=tmp_path / "lqr.mcap", zenoh=False
+    )
+    result = run_fly(FlyOptions(session=session, controller="lqr", progress=False))
+    print(f"lqr square: contour RMSE {result['contour_rmse_m']:.3f} m")
+    assert result["controller"] == "lqr" and result["speed_m_s"] == 1.0
+    assert float(result["contour_rmse_m"]) < 0.25  # type: ignore[arg-type]
+    assert result["controller_fallbacks"] == 0
+    log = read_flight_log(tmp_path / "lqr.mcap")
+    x, y, z = log.column("x"), log.column("y"), log.column("z")
+    assert x.min() < -1.8 and x.max() > 1.8 and y.min() < -1.8 and y.max() > 1.8
+    assert z[-1] < 0.05  # landed
+
+
+def test_unknown_controller_names_the_registry(tmp_path: Path) -> None:
+    session = SessionOptions(vehicle=load_vehicle(VEHICLE), record=tmp_path / "x.mcap")
+    with pytest.raises(UsageError, match=r"allowed \['pid', 'lqr', 'mpcc'\]"):
+        run_fly(FlyOptions(session=session, controller="lqg", progress=False))

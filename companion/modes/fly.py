@@ -1,21 +1,16 @@
 """``companion fly``: take off, fly a reference path with a controller, land, report.
 
-- ``--controller pid``: the PID flies the path by time (constant speed along the arc length,
-  smooth ramps). It knows nothing of obstacles.
-- ``--controller mpcc``: the GP-MPCC flies one lap by progress, with the thesis' obstacle at
-  the origin (``--no-obstacle`` removes it), the GP wind map if ``--gp`` is given, and the
-  chance (``--constraints chance``, eq. 3-26) or ellipsoidal constraints. The solver's compiled
-  code is built (or found in the cache) before the session starts, never during the flight.
-
-Both take off with the autopilot's AUTO_TAKEOFF, reach the path start with the PID, and land
-with NAV_LAND. The report gives the contouring error of the lap (distance of the flown
-positions to the path), the clearance to the obstacle and, for the MPCC, the prediction error
-of its plans and the solve-time statistics.
+The controller is chosen by name from the registry :data:`companion.modes.laps.CONTROLLERS`
+(``pid``, ``lqr``, ``mpcc``; what each does is described there). Every flight takes off with
+the autopilot's AUTO_TAKEOFF, reaches the path start with the PID, flies one lap with the
+chosen controller, and lands with NAV_LAND. The report gives the contouring error of the lap
+(distance of the flown positions to the path), the clearance to the obstacle and the
+controller's own figures (for the MPCC: the prediction error of its plans and the solve-time
+statistics).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
@@ -26,30 +21,23 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from companion.config import load
 from companion.control.base import HoldReference
 from companion.control.pid import PositionPID
 from companion.errors import UsageError
 from companion.flight import mission
-from companion.flight.loop import FlightLoop
-from companion.gp.model import GPMap
 from companion.model.quadrotor import NominalModel
+from companion.modes.laps import CONTROLLERS, fly_reference
 from companion.modes.session import Session, SessionOptions
-from companion.mpcc.config import MpccConfig
-from companion.mpcc.constraints import THESIS_OBSTACLE, Obstacle
-from companion.mpcc.controller import MpccController
-from companion.mpcc.solver import build
+from companion.mpcc.constraints import Obstacle
 from companion.path.paths import NAMED_PATHS as PATHS
 from companion.path.paths import Path, Polyline, TrackingReference
 from companion.path.paths import named_path as make_path
-from companion.state import VehicleState
 from companion.telemetry.mcap_recorder import McapRecorder
-from companion.telemetry.sink import TelemetrySink
 
 log = logging.getLogger(__name__)
 
-CONSTRAINTS = {"chance": "gaussian", "ellipsoid": "ellipsoidal"}
 __all__ = [
+    "CONTROLLERS",
     "PATHS",
     "FlyOptions",
     "clearances",
@@ -62,8 +50,9 @@ __all__ = [
 
 @dataclass(frozen=True, slots=True)
 class FlyOptions:
-    """What to fly. ``speed`` [m/s] is the PID's path speed; the MPCC tracks ``v_ref`` of its
-    configuration (2 m/s, thesis Table 3-1)."""
+    """What to fly. ``controller`` a name of :data:`CONTROLLERS`; ``speed`` [m/s] the path
+    speed of the PID and the LQR; the MPCC tracks ``v_ref`` of its settings (2 m/s, thesis
+    Table 3-1)."""
 
     session: SessionOptions
     controller: str = "pid"
@@ -99,52 +88,6 @@ def clearances(obstacles: list[Obstacle], positions: np.ndarray, r_quad: float) 
     return out
 
 
-def fly_reference(
-    loop: FlightLoop,
-    pid: PositionPID,
-    reference: TrackingReference | HoldReference,
-    duration_s: float,
-    bar: tqdm | None = None,
-) -> list[VehicleState]:
-    """Fly ``reference`` with the PID for ``duration_s`` [s] of autopilot time."""
-    pid.set_reference(reference)
-    states: list[VehicleState] = []
-    for _ in range(math.ceil(duration_s * mission.STEPS_PER_S)):
-        states.append(loop.step(pid))
-        if bar is not None:
-            bar.update(1)
-    return states
-
-
-def _mpcc_controller(options: FlyOptions, path: Path, model: NominalModel) -> MpccController:
-    config = load(MpccConfig, options.mpcc) if options.mpcc is not None else MpccConfig()
-    if options.constraints is not None:
-        if options.constraints not in CONSTRAINTS:
-            raise UsageError(f"constraints {options.constraints!r}: allowed {list(CONSTRAINTS)}")
-        config = dataclasses.replace(config, constraint=CONSTRAINTS[options.constraints])
-    if options.delta is not None:
-        if not 0.0 < options.delta < 0.5:
-            raise UsageError(f"delta = {options.delta!r}: allowed (0, 0.5)")
-        config = dataclasses.replace(config, delta=options.delta)
-    gp = GPMap.load(options.gp) if options.gp is not None else None
-    ctrl = MpccController(
-        path,
-        model,
-        config,
-        gp=gp,
-        obstacles=[THESIS_OBSTACLE] if options.obstacle else [],
-        distance=path.length,
-    )
-    if options.compile:
-        t0 = time.perf_counter()
-        build(ctrl.ocp)  # before the flight: found in the cache after the first build
-        log.info("MPCC code ready in %.1f s", time.perf_counter() - t0)
-        ctrl = MpccController(
-            path, model, config, gp=gp, obstacles=ctrl.obstacles, distance=path.length
-        )
-    return ctrl
-
-
 def _record_scene(recorder: McapRecorder | None, path: Path, obstacles: list[Obstacle]) -> None:
     """The reference path and the obstacles (circles at the path altitude) in the 3-D scene."""
     if recorder is None:
@@ -157,40 +100,16 @@ def _record_scene(recorder: McapRecorder | None, path: Path, obstacles: list[Obs
         recorder.path(ring, entity_id=f"obstacle/{k}")
 
 
-def _fly_mpcc(
-    loop: FlightLoop, ctrl: MpccController, sink: TelemetrySink, bar: tqdm, max_s: float
-) -> list[VehicleState]:
-    state = loop.require_state()
-    ctrl.reset(state)
-    states: list[VehicleState] = []
-    length = ctrl.path.length
-    last_plan_t = math.nan
-    for _ in range(int(max_s * mission.STEPS_PER_S)):
-        state = loop.step(ctrl)
-        states.append(state)
-        bar.update(1)
-        plan = ctrl.plan
-        if plan is not None and plan.t != last_plan_t:
-            sink.plan(plan.t, plan.positions, plan.covariances)
-            last_plan_t = plan.t
-        if ctrl.progress >= length - 0.05 and float(np.linalg.norm(state.v_enu)) < 0.3:
-            break
-    return states
-
-
 def run_fly(options: FlyOptions) -> dict[str, Any]:
     """Fly the mission; returns the machine-readable results."""
-    if options.controller not in ("pid", "mpcc"):
-        raise UsageError(f"controller {options.controller!r}: allowed 'pid', 'mpcc'")
+    factory = CONTROLLERS.get(options.controller)
+    if factory is None:
+        raise UsageError(f"controller {options.controller!r}: allowed {list(CONTROLLERS)}")
     path = make_path(options.path, options.altitude)
     vehicle = options.session.vehicle
     model = NominalModel.from_vehicle(vehicle)
-    ctrl = _mpcc_controller(options, path, model) if options.controller == "mpcc" else None
-    if ctrl is not None:
-        obstacles = ctrl.obstacles
-    else:  # the PID ignores it, but the report measures the clearance all the same
-        thesis_scene = options.obstacle and options.path == "lemniscate"
-        obstacles = [THESIS_OBSTACLE] if thesis_scene else []
+    lap_ctrl = factory(options, path, model)  # before the session: an MPCC is built here
+    obstacles = lap_ctrl.obstacles
     wall0 = time.monotonic()
     with Session(options.session) as session:
         loop = session.loop
@@ -214,11 +133,7 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
             to_start = TrackingReference(transit, options.speed, t_start=state.t, ramp_time=1.0)
             fly_reference(loop, pid, to_start, to_start.duration + 1.0, bar)
         t_lap = loop.require_state().t
-        if ctrl is None:
-            lap = TrackingReference(path, options.speed, t_start=t_lap + 0.05, ramp_time=2.0)
-            lap_states = fly_reference(loop, pid, lap, lap.duration + 2.0, bar)
-        else:
-            lap_states = _fly_mpcc(loop, ctrl, session.sink, bar, max_s=4.0 * path.length / 0.5)
+        lap_states = lap_ctrl.fly(loop, pid, session.sink, bar)
         lap_time = lap_states[-1].t - t_lap
         end = lap_states[-1]
         fly_reference(
@@ -255,30 +170,5 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         "frames_rejected": link_stats.rejected,
         "record": str(options.session.record) if options.session.record else None,
     }
-    if ctrl is not None:
-        result |= _mpcc_figures(ctrl, options)
-    else:
-        result["speed_m_s"] = options.speed
-    return result
+    return result | lap_ctrl.figures()
 
-
-def _mpcc_figures(ctrl: MpccController, options: FlyOptions) -> dict[str, Any]:
-    s = ctrl.stats
-    return {
-        "constraints": {v: k for k, v in CONSTRAINTS.items()}[ctrl.config.constraint],
-        "delta": ctrl.config.delta,
-        "mpcc": str(options.mpcc) if options.mpcc else None,
-        "prediction_rmse_m": ctrl.predictions.rmse(ctrl.N),
-        "prediction_rmse_1step_m": ctrl.predictions.rmse(1),
-        "solve_ms": {
-            "median": s.percentile_ms(50),
-            "p95": s.percentile_ms(95),
-            "p99": s.percentile_ms(99),
-            "max": max(s.solve_ms) if s.solve_ms else math.nan,
-        },
-        "solve_cpu_ms": {"median": s.percentile_ms(50, "cpu"), "p95": s.percentile_ms(95, "cpu")},
-        "solver_failures": s.failures,
-        "solver_fallbacks": s.fallbacks,
-        "deadline_misses": s.deadline_misses,
-        "compiled": ctrl.solver.compiled,
-    }
