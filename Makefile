@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench venv clean
+.PHONY: demo test stress lint bench venv clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -26,6 +26,10 @@ test: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/mypy
 	$(BIN)/pytest -q
+
+# The suite with a CPU hog on every core and SIGINT ignored (not in every CI run; must pass).
+stress: $(STAMP)
+	tests/stress_check.sh -q
 
 bench: $(STAMP)
 	$(BIN)/python -m sim_autopilot.bench

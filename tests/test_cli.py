@@ -13,6 +13,7 @@ import pytest
 
 from companion.telemetry.mcap_reader import read_flight_log, read_recording
 from tests.paths import ROOT
+from tests.procs import sigint_default
 
 pytestmark = pytest.mark.slow
 
@@ -88,6 +89,7 @@ def test_sigint_finalises_the_flight_log(tmp_path: Path) -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=sigint_default,  # the runner may ignore SIGINT; a terminal's Ctrl-C does not
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not rec.exists() or rec.stat().st_size < 50_000):

@@ -163,7 +163,6 @@ def test_train_on_the_recording_recovers_the_constant_wind(
     gp = GPMap.load(tmp_path / "gp.npz")
     mean, _ = gp.predict(tr.eval_grid((-2.5, 2.5, -2.5, 2.5)).points)
     assert abs(float(mean[:, 0].mean()) - 1.0) < 0.1 and abs(float(mean[:, 1].mean())) < 0.1
-    assert result["predict_time_s"] < 0.05
     for name in PICTURES:
         assert (tmp_path / "figures" / name).read_bytes()[:8] == PNG_MAGIC
 

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -315,6 +316,18 @@ def test_close_requested_during_a_write_completes_after_it(tmp_path: Path) -> No
     assert [m.topic for m in r.messages] == ["/state", "/tf"]
 
 
+@pytest.fixture
+def ctrl_c_raises() -> Iterator[None]:
+    """SIGINT raises KeyboardInterrupt here, as in a terminal, even when the runner inherited
+    it ignored (``trap '' INT``: Python then installs no handler); restored afterwards."""
+    saved = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, saved)
+
+
+@pytest.mark.usefixtures("ctrl_c_raises")
 def test_ctrl_c_inside_the_writer_is_held_until_the_write_is_done(tmp_path: Path) -> None:
     """A KeyboardInterrupt inside the mcap writer would leave half a record behind."""
     path = tmp_path / "f.mcap"
@@ -334,6 +347,28 @@ def test_ctrl_c_inside_the_writer_is_held_until_the_write_is_done(tmp_path: Path
     assert not r.truncated
     assert [m.data["t"] for m in r.topic("/state")] == [0.0, 0.02]
     assert len(r.topic("/tf")) == 2  # state(1) was completed before the interrupt
+
+
+def test_ignored_sigint_stays_ignored_inside_the_writer(tmp_path: Path) -> None:
+    """With SIGINT ignored, a SIGINT during a write changes nothing: no exception, the
+    disposition is restored to SIG_IGN and the file is complete."""
+    path = tmp_path / "f.mcap"
+    saved = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with McapRecorder(path) as rec:
+            inner = rec._writer.add_message
+
+            def add_message(*args: object, **kwargs: object) -> object:
+                signal.raise_signal(signal.SIGINT)
+                return inner(*args, **kwargs)
+
+            rec._writer.add_message = add_message
+            rec.state(make_state(0))
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, saved)
+    r = read_recording(path)
+    assert not r.truncated and [m.data["t"] for m in r.topic("/state")] == [0.0]
 
 
 def test_bad_inputs_are_errors(tmp_path: Path) -> None:

@@ -8,8 +8,9 @@
   with code 1 and a clear message; its MCAP is finalised; the emulator's truth MCAP reads up to
   its last chunk. Both in real time (``--connect``) and in lockstep (the bundled emulator).
 
-Wall-clock bounds are generous (loaded CI machines): the assertions are on the order of events
-and on the simulated times in the truth log, which the emulator stamps itself.
+Timing is asserted in simulated time only, from the truth log the emulator stamps itself (the
+failsafe delays, the hold time): wall-clock times are bounds of the waits, never margins, so a
+loaded machine changes nothing.
 """
 
 from __future__ import annotations
@@ -165,17 +166,12 @@ def test_sigkill_of_the_companion_holds_then_lands(
         listener.until(heartbeat(OFFBOARD, armed=True), "the companion in offboard")
         listener.listen(1.5)  # some offboard flight
         companion.send_signal(signal.SIGKILL)
-        t_kill = time.monotonic()
         companion.wait(10)
 
         t_lost, _ = listener.until(text("offboard", "lost", "hold"), "offboard loss detected")
-        # COM_OF_LOSS_T after the last setpoint (sent at most one 50 ms period before the kill)
-        print(f"offboard loss detected {t_lost - t_kill:.3f} s after the SIGKILL")
-        assert COM_OF_LOSS_T - 0.1 <= t_lost - t_kill <= COM_OF_LOSS_T + 0.6
-        listener.until(heartbeat(HOLD, armed=True), "Hold", 3.0)
+        listener.until(heartbeat(HOLD, armed=True), "Hold", WAIT_S)
         t_land, _ = listener.until(text("offboard", "lost", "landing"), "failsafe landing")
-        assert t_land - t_lost == pytest.approx(HOLD_TIME_S, abs=0.5)
-        listener.until(heartbeat(LAND), "Land", 3.0)
+        listener.until(heartbeat(LAND), "Land", WAIT_S)
         listener.until(disarmed, "disarmed after touchdown")
         assert emu.proc.poll() is None, "the emulator survived"
     finally:
@@ -215,6 +211,14 @@ def test_sigkill_of_the_companion_holds_then_lands(
     assert after[:3] == ["OFFBOARD", "AUTO_LOITER", "AUTO_LAND"]
     last_offboard_t = max(r.data["t"] for r in rows if r.data["mode"] == "OFFBOARD")
     assert last_offboard_t <= lost + 0.05
+    # COM_OF_LOSS_T after the last setpoint, in simulated time: the command the emulator applies
+    # changes with every setpoint of the lemniscate and holds the last one until the failsafe
+    keys = ("roll_cmd", "pitch_cmd", "yaw_rate_cmd", "thrust_cmd")
+    offboard = [r.data for r in rows if r.data["mode"] == "OFFBOARD"]
+    cmds = [(d["t"], tuple(d[k] for k in keys)) for d in offboard]
+    last_setpoint = max(t for (t, c), (_, c0) in zip(cmds[1:], cmds[:-1], strict=True) if c != c0)
+    print(f"offboard loss {lost - last_setpoint:.3f} s (simulated) after the last setpoint")
+    assert lost - last_setpoint == pytest.approx(COM_OF_LOSS_T, abs=0.03)
     assert rows[-1].data["armed"] is False and rows[-1].data["z"] < 0.05
 
     # the companion was killed: its log reads up to its last chunk

@@ -27,6 +27,7 @@ from companion.telemetry import schemas
 from companion.telemetry.mcap_recorder import McapRecorder
 from companion.telemetry.sink import MemorySink, TeeSink, TelemetrySink
 from companion.telemetry.zenoh_bus import BusConfig, BusError, TelemetryBus
+from tests.procs import sigint_default
 
 REPO = Path(companion.__file__).resolve().parents[1]
 
@@ -130,7 +131,9 @@ def test_subscriber_in_another_process_receives_states_at_20_hz() -> None:
             "30",
         ]
         env = {**os.environ, "PYTHONPATH": str(REPO)}
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, text=True, env=env, preexec_fn=sigint_default
+        )
         try:
             assert proc.stdout is not None
             lines: queue.Queue[str] = queue.Queue()
@@ -173,7 +176,9 @@ def test_subscriber_in_another_process_receives_states_at_20_hz() -> None:
 def test_subscriber_exits_cleanly_on_ctrl_c() -> None:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, "-m", "companion.telemetry.subscribe", "--no-multicast"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, text=True, env=env, preexec_fn=sigint_default
+    )
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "subscribed windnav/**"
