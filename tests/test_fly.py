@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 from pathlib import Path
 
 import pytest
 
 from companion.config import load_vehicle
 from companion.errors import UsageError
-from companion.modes.fly import FlyOptions, run_fly
+from companion.model.quadrotor import NominalModel
+from companion.modes.fly import FlyOptions, make_path, run_fly
+from companion.modes.laps import MpccLap, mpcc_lap
 from companion.modes.session import SessionOptions
 from companion.telemetry.mcap_reader import read_flight_log, read_recording
 from tests.paths import VEHICLE
@@ -75,3 +79,24 @@ def test_unknown_controller_names_the_registry(tmp_path: Path) -> None:
     session = SessionOptions(vehicle=load_vehicle(VEHICLE), record=tmp_path / "x.mcap")
     with pytest.raises(UsageError, match=r"allowed \['pid', 'lqr', 'mpcc'\]"):
         run_fly(FlyOptions(session=session, controller="lqg", progress=False))
+
+
+@pytest.mark.slow
+def test_mpcc_build_says_compiling_when_it_compiles(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A fresh cache: the MPCC is compiled before the flight, and the log says so (not
+    "running uncompiled", which is only true with --no-compile)."""
+    monkeypatch.setenv("WINDNAV_CACHE", str(tmp_path / "cache"))
+    caplog.set_level(logging.WARNING, logger="companion.mpcc.solver")
+    session = SessionOptions(vehicle=load_vehicle(VEHICLE), record=tmp_path / "m.mcap")
+    options = FlyOptions(session=session, controller="mpcc", path="lemniscate")
+    model = NominalModel.from_vehicle(session.vehicle)
+    lap = mpcc_lap(options, make_path("lemniscate", 1.0), model)
+    assert isinstance(lap, MpccLap) and lap.controller.solver.compiled
+    assert "compiling it now" in caplog.text and "uncompiled" not in caplog.text
+    caplog.clear()
+    uncompiled = dataclasses.replace(options, compile=False)
+    monkeypatch.setenv("WINDNAV_CACHE", str(tmp_path / "empty"))
+    lap = mpcc_lap(uncompiled, make_path("lemniscate", 1.0), model)
+    assert "running uncompiled" in caplog.text and "compiling it now" not in caplog.text

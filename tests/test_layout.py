@@ -8,6 +8,7 @@ DESIGN.md says), so a new module cannot slip past the rule by being unlisted.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from typing import Any
 
@@ -55,3 +56,22 @@ def test_every_module_is_classified_for_sysid() -> None:
     modules = _top_level("companion") | _top_level("sim_autopilot")
     assert not forbidden & SYSID_MAY_IMPORT
     assert forbidden | SYSID_MAY_IMPORT == modules
+
+
+def test_no_machine_paths_in_the_repository() -> None:
+    """Config comments, docstrings and docs name folders relative to the repository
+    (``../shared/data/real``), never with one machine's absolute path."""
+    machine = re.compile("/" + "work/|/" + r"home/\w+/")
+    files = [ROOT / "README.md"] + [
+        p
+        for folder in ("companion", "sim_autopilot", "sysid", "config", "tests", "docs")
+        for p in (ROOT / folder).rglob("*")
+        if p.suffix in (".py", ".toml", ".md")
+    ]
+    found = [
+        f"{p.relative_to(ROOT)}:{i}"
+        for p in files
+        for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1)
+        if machine.search(line)
+    ]
+    assert found == []

@@ -1,5 +1,5 @@
 """Identification on real Crazyflie flights (NanoBench, CrazyPAD), read in place from
-/work/shared/data/real (never copied into the repo; licences kept beside the files).
+../shared/data/real beside the repository (never copied into it; licences kept beside the files).
 
 Attitude (first order plus delay, thesis eq. 1-9): trained on one figure-8 flight, validated
 on the other well-excited NanoBench flights. Thrust map (eq. 1-11) with and without the voltage

@@ -41,7 +41,6 @@ from companion.model.quadrotor import NominalModel
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import THESIS_OBSTACLE, Obstacle
 from companion.mpcc.controller import MpccController
-from companion.mpcc.solver import build
 from companion.path.paths import Path, TrackingReference
 from companion.state import VehicleState
 from companion.telemetry.sink import TelemetrySink
@@ -217,14 +216,17 @@ def mpcc_lap(options: FlyOptions, path: Path, model: NominalModel) -> Lap:
     config = mpcc_config(options)
     gp = GPMap.load(options.gp) if options.gp is not None else None
     obstacles = [THESIS_OBSTACLE] if options.obstacle else []
-    ctrl = MpccController(path, model, config, gp=gp, obstacles=obstacles, distance=path.length)
-    if options.compile:
-        t0 = time.perf_counter()
-        build(ctrl.ocp)  # before the flight: found in the cache after the first build
-        log.info("MPCC code ready in %.1f s", time.perf_counter() - t0)
-        ctrl = MpccController(
-            path, model, config, gp=gp, obstacles=ctrl.obstacles, distance=path.length
-        )
+    t0 = time.perf_counter()
+    ctrl = MpccController(  # compiled here when not in the cache yet: before the flight
+        path,
+        model,
+        config,
+        gp=gp,
+        obstacles=obstacles,
+        distance=path.length,
+        compile=options.compile,
+    )
+    log.info("MPCC ready in %.1f s (compiled: %s)", time.perf_counter() - t0, ctrl.solver.compiled)
     return MpccLap(ctrl, options)
 
 

@@ -213,6 +213,7 @@ class SqpSolver:
         code = generate(ocp)
         lib = code.library(directory or cache_dir())
         if not lib.exists() and compile:
+            log.warning("no compiled MPCC in the cache (%s): compiling it now (once)", lib)
             lib = build(ocp, directory)
         if lib.exists():
             fun = ca.external(code.name, str(lib))

@@ -1,6 +1,6 @@
 """The discrepancy analysis on the real Crazyflie logs (CrazyPAD, NanoBench), read in place.
 
-    python -m sysid.discrepancy.real [--data /work/shared/data/real] --out DIR
+    python -m sysid.discrepancy.real [--data ../shared/data/real] --out DIR
 
 There is no Crazyflie vehicle file in config/: each dataset's nominal vehicle is identified
 here first, with :mod:`sysid.fit`, from *training* flights only, and written to
