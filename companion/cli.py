@@ -1,19 +1,23 @@
 """``companion``: the windnav offboard app (the composition root).
 
     companion demo [--out DIR] [--connect URL]           # the whole mission
-    companion fly --controller pid|mpcc --path square|lemniscate [--wind W.toml] [--gp gp.npz]
+    companion fly --controller pid|lqr|mpcc --path square|lemniscate [--wind W.toml]
+                  [--gp gp.npz] [--mpcc MPCC.toml]
     companion sysid --routine roll|pitch|thrust|hover-weights --out DIR
     companion explore --wind W.toml --strategy active|structured|lemniscate [--threshold T]
                       [--max-iterations K] [--out DIR] --json OUT
     companion train --data LOGS... --kernel se|matern15 [--exact] --model gp.npz
                     [--truth-wind W.toml] [--out DIR] --json OUT
     companion reproduce table-1-1|table-1-3|table-2-1|table-2-2|table-2-3|table-3-2|all
+    companion --config-dir DIR MODE ...   # default config files from DIR (or $WINDNAV_CONFIG_DIR)
 
 Without ``--connect`` the companion starts the bundled emulator in lockstep on a free port and
 stops it at the end; with ``--connect udpout://HOST:PORT`` (or ``udpin://HOST:PORT``) it flies
 whatever autopilot is there (on the wall clock, or in lockstep with an emulator started with
 ``--lockstep``). ``--json OUT`` writes the results. Ctrl-C stops
-cleanly (the MCAP file is finalised) with exit code 0.
+cleanly (the MCAP file is finalised) with exit code 0. Exit codes: 1 a flight failed; 2 bad
+input (config, flag, log), the message naming it on one line; any other exception is a bug and
+shows its traceback.
 """
 
 from __future__ import annotations

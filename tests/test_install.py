@@ -44,7 +44,10 @@ def test_pyproject_lists_every_package() -> None:
     assert data == {p for p in _source_packages() if p.startswith("windnav_config.")}
 
 
-def test_default_config_is_the_repository_folder_in_a_dev_install() -> None:
+def test_default_config_is_the_repository_folder_in_a_dev_install(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv(windnav_config.ENV, raising=False)
     assert windnav_config.config_dir().resolve() == CONFIG.resolve()
     assert windnav_config.config_path("vehicle", "hovergames_sim.toml").is_file()
 

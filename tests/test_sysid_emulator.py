@@ -9,7 +9,7 @@ wave and hover with weights (3 masses on a 0.5 Ah copy of the emulator file) for
 the same with another seed (and 2 other masses) for validation. The truth is read from the
 emulator files flown.
 
-Findings pinned here (documented in companion/modes/reproduce_ch1.py and sysid/identify.py):
+Findings pinned here (documented in companion/modes/reproduce_ch1.py and sysid/identify/):
 
 - on the thesis' 0.02 s grid tau comes out 5-8 % short (k 0.3 % low): the companion sends at
   20 Hz, so a command sent at an odd multiple of 50 ms lies between two grid points and the
