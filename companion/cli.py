@@ -1,19 +1,23 @@
 """``companion``: the windnav offboard app (the composition root).
 
     companion demo [--out DIR] [--connect URL]           # the whole mission
-    companion fly --controller pid|mpcc --path square|lemniscate [--wind W.toml] [--gp gp.npz]
+    companion fly --controller pid|lqr|mpcc --path square|lemniscate [--wind W.toml]
+                  [--gp gp.npz] [--mpcc MPCC.toml]
     companion sysid --routine roll|pitch|thrust|hover-weights --out DIR
     companion explore --wind W.toml --strategy active|structured|lemniscate [--threshold T]
                       [--max-iterations K] [--out DIR] --json OUT
     companion train --data LOGS... --kernel se|matern15 [--exact] --model gp.npz
                     [--truth-wind W.toml] [--out DIR] --json OUT
     companion reproduce table-1-1|table-1-3|table-2-1|table-2-2|table-2-3|table-3-2|all
+    companion --config-dir DIR MODE ...   # default config files from DIR (or $WINDNAV_CONFIG_DIR)
 
 Without ``--connect`` the companion starts the bundled emulator in lockstep on a free port and
 stops it at the end; with ``--connect udpout://HOST:PORT`` (or ``udpin://HOST:PORT``) it flies
 whatever autopilot is there (on the wall clock, or in lockstep with an emulator started with
 ``--lockstep``). ``--json OUT`` writes the results. Ctrl-C stops
-cleanly (the MCAP file is finalised) with exit code 0.
+cleanly (the MCAP file is finalised) with exit code 0. Exit codes: 1 a flight failed; 2 bad
+input (config, flag, log), the message naming it on one line; any other exception is a bug and
+shows its traceback.
 """
 
 from __future__ import annotations
@@ -22,27 +26,37 @@ import argparse
 import datetime as dt
 import json
 import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, load_vehicle
-from companion.embedded import CONFIG_DIR
+from companion.config import load_vehicle
+from companion.embedded import default_vehicle
+from companion.errors import CompanionError
 from companion.explore.active import ENVIRONMENT
 from companion.flight.loop import FlightError
-from companion.link.mavlink_link import LinkError, SigningKeyError
-from companion.modes.demo import DemoError, DemoOptions, run_demo
+from companion.link.mavlink_link import LinkError
+from companion.modes.demo import DemoOptions, run_demo
 from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
-from companion.modes.fly import PATHS, FlyOptions, run_fly
+from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
 from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
 from companion.modes.train import KERNELS, TrainOptions, run_train
+from sim_autopilot.errors import SimAutopilotError
+from sysid.errors import SysidError
 from sysid.routines import RoutineError
-from sysid.signals import SignalError
+from windnav_config import add_config_dir_flag, use_config_dir
 
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
+
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a number > 0")
+    return value
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -63,8 +77,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config",
         type=Path,
-        default=DEFAULT_VEHICLE,
-        help="vehicle TOML file (the companion's nominal model)",
+        default=None,
+        help="vehicle TOML file, the companion's nominal model "
+        "(default: vehicle/hovergames_sim.toml of the config folder)",
     )
     p.add_argument(
         "--emulator", type=Path, default=None, help="emulator truth file for the bundled emulator"
@@ -102,21 +117,40 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description=__doc__.split("\n")[0])
+    add_config_dir_flag(parser)
     sub = parser.add_subparsers(dest="mode", required=True)
     fly = sub.add_parser("fly", help="fly a reference path")
     _common(fly)
-    fly.add_argument("--controller", choices=("pid", "mpcc"), default="pid")
+    fly.add_argument(
+        "--controller",
+        choices=tuple(CONTROLLERS),
+        default="pid",
+        help="pid or lqr: the path by time at --speed; mpcc: the GP-MPCC by progress",
+    )
     fly.add_argument("--path", choices=PATHS, default="square")
-    fly.add_argument("--speed", type=float, default=1.0, help="path speed [m/s]")
-    fly.add_argument("--altitude", type=float, default=1.0, help="flight altitude [m]")
+    fly.add_argument("--speed", type=positive, default=1.0, help="path speed [m/s]")
+    fly.add_argument("--altitude", type=positive, default=1.0, help="flight altitude [m]")
     fly.add_argument("--gp", type=Path, default=None, help="mpcc: GP wind map (gp.npz)")
+    fly.add_argument(
+        "--mpcc",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="mpcc: settings TOML (companion.mpcc.config.MpccConfig; default: its defaults)",
+    )
     fly.add_argument(
         "--constraints",
         choices=("chance", "ellipsoid"),
-        default="chance",
-        help="mpcc: obstacle constraints (Gaussian chance eq. 3-26, or ellipsoid)",
+        default=None,
+        help="mpcc: obstacle constraints, Gaussian chance eq. 3-26 or ellipsoid "
+        "(default: the settings', chance)",
     )
-    fly.add_argument("--delta", type=float, default=0.05, help="mpcc: collision probability")
+    fly.add_argument(
+        "--delta",
+        type=float,
+        default=None,
+        help="mpcc: collision probability (default: the settings', 0.05)",
+    )
     fly.add_argument("--no-obstacle", action="store_true", help="without the obstacle at 0,0")
     fly.add_argument(
         "--no-compile",
@@ -181,6 +215,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="table-3-2: chance-constraint Monte Carlo flights (>= 50 for the check)",
     )
+    rep.add_argument(
+        "--emulator", type=Path, default=None, help="table-1-x: emulator truth file to fly"
+    )
+    rep.add_argument(
+        "--config", type=Path, default=None, help="table-1-x: the companion's prior vehicle file"
+    )
+    rep.add_argument("--force", action="store_true", help="table-1-x: overwrite flight logs")
     rep.add_argument("--no-progress", action="store_true")
     rep.add_argument("--json", type=Path, default=None, metavar="OUT")
     rep.add_argument("-v", "--verbose", action="store_true")
@@ -214,8 +255,8 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-initial", type=int, default=10, help="active: initial points (10)")
     p.add_argument("--points", type=int, default=10, help="active: points per iteration (10)")
     p.add_argument("--radius", type=float, default=2.0, help="active: suppression radius [m]")
-    p.add_argument("--speed", type=float, default=2.0, help="flight speed [m/s]")
-    p.add_argument("--altitude", type=float, default=1.0, help="flight altitude [m]")
+    p.add_argument("--speed", type=positive, default=2.0, help="flight speed [m/s]")
+    p.add_argument("--altitude", type=positive, default=1.0, help="flight altitude [m]")
     p.add_argument(
         "--bounds",
         type=float,
@@ -285,7 +326,7 @@ def default_record(mode: str) -> Path:
 
 def _session(args: argparse.Namespace) -> SessionOptions:
     return SessionOptions(
-        vehicle=load_vehicle(args.config),
+        vehicle=load_vehicle(args.config or default_vehicle()),
         connect=args.connect,
         emulator=args.emulator,
         wind=args.wind,
@@ -311,6 +352,7 @@ def _fly(args: argparse.Namespace) -> dict[str, Any]:
             altitude=args.altitude,
             progress=not args.no_progress,
             gp=args.gp,
+            mpcc=args.mpcc,
             constraints=args.constraints,
             delta=args.delta,
             obstacle=not args.no_obstacle,
@@ -369,7 +411,7 @@ def _explore(args: argparse.Namespace) -> dict[str, Any]:
 def _train(args: argparse.Namespace) -> dict[str, Any]:
     return run_train(
         TrainOptions(
-            vehicle=load_vehicle(args.config),
+            vehicle=load_vehicle(args.config or default_vehicle()),
             data=tuple(args.data),
             model=args.model,
             kernel=args.kernel,
@@ -398,8 +440,16 @@ def _reproduce(args: argparse.Namespace) -> dict[str, Any]:
     out = args.out
     if out is None:
         out = Path("results") / f"reproduce-{args.table}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    given = {"emulator": args.emulator, "vehicle": args.config}
     return reproduce(
-        args.table, out, args.seed, args.quick, args.flights, progress=not args.no_progress
+        args.table,
+        out,
+        args.seed,
+        args.quick,
+        args.flights,
+        progress=not args.no_progress,
+        paths={k: v for k, v in given.items() if v is not None},
+        force=args.force,
     )
 
 
@@ -420,27 +470,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    use_config_dir(args.config_dir)
     try:
         results = MODES[args.mode](args)
     except KeyboardInterrupt:
         print("companion: interrupted; flight log finalised", file=sys.stderr)
         return 0
-    except (
-        ConfigError,
-        SigningKeyError,
-        FileExistsError,
-        ValueError,
-        SignalError,
-        DemoError,
-    ) as exc:
-        print(f"companion: {exc}", file=sys.stderr)
-        return 2
-    except NotImplementedError as exc:
-        print(f"companion {args.mode}: {exc}", file=sys.stderr)
-        return 2
     except (LinkError, FlightError, RoutineError) as exc:
         print(f"companion {args.mode}: flight failed: {exc}", file=sys.stderr)
         return 1
+    except (CompanionError, SysidError, SimAutopilotError) as exc:  # anything else is a bug
+        print(f"companion {args.mode}: {exc}", file=sys.stderr)
+        return 2
     text = json.dumps(results, indent=2)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

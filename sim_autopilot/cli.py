@@ -25,8 +25,9 @@ from types import FrameType
 
 import numpy as np
 
-from sim_autopilot.config import ConfigError, load_emulator
-from sim_autopilot.mavlink.faults import FaultConfigError, FaultInjector, LinkFaults
+from sim_autopilot.config import load_emulator
+from sim_autopilot.errors import SimAutopilotError
+from sim_autopilot.mavlink.faults import FaultInjector, LinkFaults
 from sim_autopilot.mavlink.signing import (
     Signing,
     SigningKeyError,
@@ -34,13 +35,13 @@ from sim_autopilot.mavlink.signing import (
     load_signing_key,
     parse_endpoint_address,
 )
-from sim_autopilot.mavlink.transport import EndpointError, UdpTransport
+from sim_autopilot.mavlink.transport import UdpTransport
 from sim_autopilot.recording import TruthRecorder
 from sim_autopilot.runtime import Emulator, RunOptions
 from sim_autopilot.wind.config import load_wind
+from windnav_config import add_config_dir_flag, config_path, use_config_dir
 
 log = logging.getLogger("sim_autopilot")
-DEFAULT_EMULATOR = Path(__file__).resolve().parent.parent / "config" / "emulator" / "default.toml"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,7 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
         "udpout://HOST:PORT to send to a fixed peer, as PX4 SITL does",
     )
     p.add_argument(
-        "--emulator", type=Path, default=DEFAULT_EMULATOR, help="emulator (truth) TOML file"
+        "--emulator",
+        type=Path,
+        default=None,
+        help="emulator (truth) TOML file (default: emulator/default.toml of the config folder)",
     )
     p.add_argument(
         "--wind",
@@ -140,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--stats-json", type=Path, default=None, metavar="FILE", help="write link counters at exit"
     )
+    add_config_dir_flag(p)
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -189,11 +194,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    use_config_dir(args.config_dir)
     try:
-        cfg = load_emulator(args.emulator)
+        cfg = load_emulator(args.emulator or Path(config_path("emulator", "default.toml")))
         wind = load_wind(args.wind if args.wind is not None else Path(cfg.wind.file))
         transport = UdpTransport(args.listen, faults=_faults(args), signing=_signing(args))
-    except (ConfigError, EndpointError, FaultConfigError, SigningKeyError, ValueError) as exc:
+    except SimAutopilotError as exc:  # anything else is a bug: it shows its traceback
         print(f"sim-autopilot: {exc}", file=sys.stderr)
         return 2
     if transport.signing is not None:
@@ -224,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scheme = transport.scheme
         print(f"listening {scheme}://{transport.host}:{port}", flush=True)
         emulator.run(lambda: stopping, args.duration)
-    except (FileExistsError, OSError, ValueError) as exc:
+    except SimAutopilotError as exc:
         print(f"sim-autopilot: {exc}", file=sys.stderr)
         return 2
     finally:

@@ -35,6 +35,7 @@ from companion.flight.testbed import detect
 from companion.link.thrust import thrust_acceleration, thrust_command
 from companion.model.quadrotor import IU_PITCH, IU_ROLL, IU_THRUST, G, NominalModel
 from companion.state import VehicleState
+from sysid.errors import SysidError
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ Signal = Callable[[float], float]
 AXES = {"roll": IU_ROLL, "pitch": IU_PITCH}
 
 
-class RoutineError(RuntimeError):
+class RoutineError(SysidError, RuntimeError):
     """A routine was refused (e.g. a thrust wave on a real vehicle) or left its safe box."""
 
 

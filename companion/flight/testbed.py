@@ -19,6 +19,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from companion.errors import CompanionError
 from companion.link.mavlink_link import MavlinkLink
 
 log = logging.getLogger(__name__)
@@ -26,7 +27,7 @@ log = logging.getLogger(__name__)
 SIH_LOW_BATTERY_PCT = 10.0  # SIM_BAT_MIN_PCT in a campaign: below PX4's BAT_LOW_THR (15 %)
 
 
-class TestbedError(RuntimeError):
+class TestbedError(CompanionError, RuntimeError):
     """The autopilot did not take a parameter the campaign needs."""
 
 

@@ -11,6 +11,8 @@ import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.errors import UsageError
+
 M = mavlink
 _INT_FORMATS = {
     M.MAV_PARAM_TYPE_UINT8: "<B",
@@ -35,7 +37,7 @@ def decode(wire_value: float, param_type: int) -> float:
 def encode(value: float, param_type: int) -> float:
     """``param_value`` to send for ``value`` of a parameter of ``param_type``.
 
-    Raises ValueError for an integer type given a non-integer or out-of-range value, and for
+    Raises UsageError for an integer type given a non-integer or out-of-range value, and for
     the few integers whose bytes are a signalling NaN (a Python float, pymavlink's field type,
     cannot carry them).
     """
@@ -43,13 +45,13 @@ def encode(value: float, param_type: int) -> float:
     if fmt is None:
         return float(value)
     if value != int(value):
-        raise ValueError(f"parameter value {value!r}: an integer parameter needs an integer")
+        raise UsageError(f"parameter value {value!r}: an integer parameter needs an integer")
     size = struct.calcsize(fmt)
     try:
         raw = struct.pack(fmt, int(value)) + b"\x00" * (4 - size)
     except struct.error as exc:
-        raise ValueError(f"parameter value {value!r}: out of range for {fmt[1:]}") from exc
+        raise UsageError(f"parameter value {value!r}: out of range for {fmt[1:]}") from exc
     wire = float(struct.unpack("<f", raw)[0])
     if decode(wire, param_type) != int(value):
-        raise ValueError(f"parameter value {value!r}: its bytes are a NaN a float cannot carry")
+        raise UsageError(f"parameter value {value!r}: its bytes are a NaN a float cannot carry")
     return wire

@@ -44,7 +44,8 @@ from typing import Any
 import numpy as np
 
 from companion.config import load_vehicle
-from companion.embedded import CONFIG_DIR, DEFAULT_EMULATOR
+from companion.embedded import default_emulator, default_vehicle, wind_file
+from companion.errors import CompanionError
 from companion.flight.testbed import detect
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.thrust import thrust_command
@@ -54,18 +55,16 @@ from companion.modes.reproduce_ch3 import markdown as ch3_markdown
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
 from companion.telemetry.mcap_reader import read_recording
+from windnav_config import config_path
 
 log = logging.getLogger(__name__)
 
-WIND = CONFIG_DIR / "wind"
-DEFAULT_VEHICLE = CONFIG_DIR / "vehicle" / "hovergames_sim.toml"
-PX4_SIH_PRIOR = CONFIG_DIR / "vehicle" / "px4_sih_prior.toml"
 FIELD = "crossing_fans"
 THRESHOLD = 1.5  # the thesis' threshold for the crossing fans [m/s^2]
 G = 9.81
 
 
-class DemoError(RuntimeError):
+class DemoError(CompanionError, RuntimeError):
     """The demo cannot start (e.g. the results folder exists)."""
 
 
@@ -95,7 +94,7 @@ def probe(connect: str | None) -> Target:
     """Who answers at ``connect`` (None: the bundled emulator, not started here)."""
     if connect is None:
         return Target("emulator", "windnav sim_autopilot (bundled, lockstep)")
-    thrust = load_vehicle(DEFAULT_VEHICLE).thrust
+    thrust = load_vehicle(default_vehicle()).thrust
     with MavlinkLink(connect, thrust) as link:
         link.connect()
         deadline = time.monotonic() + 5.0
@@ -133,7 +132,7 @@ def _say(text: str) -> None:
 
 def stage_sysid(out: Path, opts: DemoOptions, target: Target) -> tuple[Path, dict[str, Any], str]:
     """Fly and fit; returns the identified vehicle file, the flights and the report section."""
-    from sysid.reproduce import ReproduceOptions, run_reproduce  # composition only
+    from companion.modes.reproduce_ch1 import ReproduceOptions, run_reproduce
 
     folder = out / "1-sysid"
     options = ReproduceOptions(
@@ -147,7 +146,7 @@ def stage_sysid(out: Path, opts: DemoOptions, target: Target) -> tuple[Path, dic
     if target.kind == "px4_sih":  # real time: short excitations, SIH_MASS, PX4's battery
         options = dataclasses.replace(
             options,
-            vehicle=PX4_SIH_PRIOR,
+            vehicle=config_path("vehicle", "px4_sih_prior.toml"),
             attitude_duration_s=20.0,
             thrust_duration_s=20.0,
             train_masses=(-0.2, 0.3),
@@ -166,7 +165,7 @@ def hover_thrust_check(vehicle: Path, logs: list[str]) -> dict[str, Any]:
     """The hover command the identified map predicts (T_d = g at the measured mean voltage)
     beside the mean command measured in steady hover, on the first hover log without added
     mass (validation logs first)."""
-    from sysid.identify import hover_mask  # composition only
+    from sysid.identify.thrust import hover_mask  # composition only
 
     params = load_vehicle(vehicle).thrust
     for path in logs:
@@ -201,7 +200,7 @@ def _session(
         seed=opts.seed,
         record=record,
         zenoh=opts.zenoh,
-        wind=(WIND / f"{wind}.toml") if wind else (WIND / "none.toml"),
+        wind=wind_file(wind or "none"),
     )
 
 
@@ -313,7 +312,7 @@ HIDDEN_TABLE = (
 
 def hidden_effect_emulator(src: Path, dst: Path) -> Path:
     """A copy of emulator file ``src`` with the demo's hidden effect switched on."""
-    from sysid.reproduce import quick_emulator  # copies with an absolute wind path
+    from companion.modes.reproduce_ch1 import quick_emulator  # with an absolute wind path
 
     quick_emulator(src, dst, capacity_Ah=1.0)
     dst.write_text(dst.read_text() + HIDDEN_TABLE)
@@ -349,7 +348,7 @@ def stage_diagnose_hidden(
     """Fly the routines on an emulator with a hidden effect, then ``sysid diagnose`` them
     with the identified vehicle (the diagnosis does not see the hidden emulator file)."""
     folder = out / "4-discrepancy"
-    hidden = hidden_effect_emulator(DEFAULT_EMULATOR, folder / "hidden" / "emulator.toml")
+    hidden = hidden_effect_emulator(default_emulator(), folder / "hidden" / "emulator.toml")
     logs: dict[str, list[str]] = {"train": [], "validate": []}
     for part, seed in (("train", opts.seed), ("validate", opts.seed + 1)):
         for routine in ("roll", "pitch", "thrust"):
