@@ -67,11 +67,16 @@ class FlightLoop:
         self._wall_start = time.monotonic()
         self.last_state: VehicleState | None = None
         self.halted = False
+        self._mode = ""
 
     def _flush_telemetry(self, t: float) -> None:
         samples, texts = self.link.new_samples, self.link.statustexts
         while samples:
-            self.sink.state(samples.popleft())
+            sample = samples.popleft()
+            if sample.mode != self._mode:  # HEARTBEAT: the only report of the mode on PX4
+                self._mode = sample.mode
+                self.sink.event(sample.t, f"Mode: {sample.mode}", kind="heartbeat")
+            self.sink.state(sample)
         while texts:
             severity, text = texts.popleft()
             self.sink.event(t, text, level=SEVERITY_LEVEL.get(severity, "info"), kind="autopilot")

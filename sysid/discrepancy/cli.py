@@ -36,10 +36,10 @@ from sim_autopilot.errors import SimAutopilotError
 from sysid.discrepancy.data import DataError, LogInput
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.extend import write_extended
-from sysid.discrepancy.modes import offboard_window
 from sysid.discrepancy.reporting import finding_line, summary_line, write_report
 from sysid.errors import SysidError
 from sysid.logs import read_log
+from sysid.logs.modes import offboard_window
 
 log = logging.getLogger("sysid.diagnose")
 

@@ -25,6 +25,7 @@ import numpy as np
 from companion.telemetry.flightlog import FlightLog, FlightLogError
 from sysid.fit.foptd import AXES as FIT_AXES
 from sysid.logs import RepairPolicy, RepairReport, airborne, read_log
+from sysid.logs.modes import offboard_window
 
 logger = logging.getLogger(__name__)
 
@@ -145,9 +146,19 @@ def load_flight(
     column_map: Path | None = None,
     policy: RepairPolicy | None = None,
 ) -> FlightData:
-    """Read ``path`` onto the grid ``dt`` [s] and classify it (errors name the file)."""
+    """Read ``path`` onto the grid ``dt`` [s] and classify it (errors name the file).
+
+    Our MCAP recordings are cut to their OFFBOARD span (:func:`sysid.logs.modes.offboard_window`):
+    before and after it the autopilot flies its own take-off, hold and landing, and the logged
+    setpoints are not what the vehicle received.
+    """
     use_map = column_map if path.suffix.lower() == ".csv" else None
     loaded = read_log(path, use_map, dt, policy=policy)
+    log = loaded.log
+    if path.suffix.lower() == ".mcap":
+        window = offboard_window(path)
+        if window is not None:
+            log = log.between(*window)
     meta = read_metadata(path)
-    kinds, reason, exc, mass = classify(loaded.log, meta)
-    return FlightData(path, loaded.log, loaded.report, meta, kinds, reason, exc, mass)
+    kinds, reason, exc, mass = classify(log, meta)
+    return FlightData(path, log, loaded.report, meta, kinds, reason, exc, mass)

@@ -1,10 +1,13 @@
-"""Flight-mode spans of our MCAP recordings: the replay uses the OFFBOARD part only.
+"""Flight-mode spans of our MCAP recordings: identification and replay use the OFFBOARD part.
 
 During AUTO_TAKEOFF, AUTO_LOITER and AUTO_LAND the autopilot flies its own controller: the
-setpoints the companion logs are not what the vehicle received, so replaying them would show
-a discrepancy that is not in the simulation. The autopilot's mode changes are in the
-recording's ``/events`` channel (``{"t": s, "kind": "autopilot", "text": "Mode: OFFBOARD"}``, the
-flight log's time base).
+setpoints the companion logs are not what the vehicle received, so fitting or replaying them
+would show a discrepancy that is not in the vehicle. The mode changes are in the recording's
+``/events`` channel, in the flight log's time base: the HEARTBEAT's mode as the companion saw
+it change (``{"kind": "heartbeat", "text": "Mode: OFFBOARD"}``, every autopilot) and the
+windnav emulator's STATUSTEXT (``{"kind": "autopilot", "text": "Mode: OFFBOARD"}``; PX4 sends
+none). A HEARTBEAT comes once a second, so an OFFBOARD span also ends at the companion's own
+request to land (``{"kind": "companion", "text": "landing"}``), which PX4 acts on at once.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 EVENTS_TOPIC = "/events"
+MODE_EVENT_KINDS = ("autopilot", "heartbeat")
+LANDING_EVENT = "landing"
 
 
 def mode_spans(path: Path) -> list[tuple[str, float, float]]:
@@ -32,8 +37,13 @@ def mode_spans(path: Path) -> list[tuple[str, float, float]]:
             t = float(ev.get("t", msg.log_time * 1e-9))
             end = max(end, t)
             text = str(ev.get("text", ""))
-            if ev.get("kind") == "autopilot" and text.startswith("Mode: "):
-                changes.append((t, text[len("Mode: ") :].strip()))
+            kind = ev.get("kind")
+            if kind in MODE_EVENT_KINDS and text.startswith("Mode: "):
+                mode = text[len("Mode: ") :].strip()
+                if not changes or changes[-1][1] != mode:  # the same change seen twice
+                    changes.append((t, mode))
+            elif kind == "companion" and text == LANDING_EVENT:
+                changes.append((t, "LANDING (requested)"))
     spans = []
     for i, (t, mode) in enumerate(changes):
         t1 = changes[i + 1][0] if i + 1 < len(changes) else float("inf")
