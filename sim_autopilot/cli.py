@@ -2,6 +2,7 @@
 
     sim-autopilot --listen udpin://127.0.0.1:14540 --emulator config/emulator/default.toml \\
         [--wind config/wind/fan_x.toml] [--lockstep] [--seed N] [--record truth.mcap]
+        [--system-id N]
         [--signing-key KEY [--allow-unsigned HOST:PORT] [--allow-unsigned-sysid N]]
         [--link-loss P --link-dup P --link-reorder P --link-delay-ms MS [--link-seed N]]
         [--stats-json stats.json]
@@ -73,6 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall seconds without an answer before pacing in real time",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw")
+    p.add_argument(
+        "--system-id",
+        type=int,
+        default=1,
+        metavar="N",
+        help="MAVLink system id to answer from, 1..254 (PX4 SITL instance N-1 is system N)",
+    )
     p.add_argument(
         "--payload",
         type=float,
@@ -192,7 +200,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = load_emulator(args.emulator)
         wind = load_wind(args.wind if args.wind is not None else Path(cfg.wind.file))
-        transport = UdpTransport(args.listen, faults=_faults(args), signing=_signing(args))
+        transport = UdpTransport(
+            args.listen, faults=_faults(args), signing=_signing(args), system_id=args.system_id
+        )
     except (ConfigError, EndpointError, FaultConfigError, SigningKeyError, ValueError) as exc:
         print(f"sim-autopilot: {exc}", file=sys.stderr)
         return 2

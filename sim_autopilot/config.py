@@ -58,6 +58,8 @@ def _check_scalar(value: Any, kind: type, meta: Mapping[str, Any], where: str) -
         if not lo <= value <= hi:
             unit = f" {meta['unit']}" if meta.get("unit") else ""
             raise ConfigError(f"{where} = {value!r}: allowed range is [{lo}, {hi}]{unit}")
+    if "int_choices" in meta and value not in meta["int_choices"]:
+        raise ConfigError(f"{where} = {value!r}: allowed values are {list(meta['int_choices'])}")
     if "choices" in meta and value not in meta["choices"]:
         raise ConfigError(f"{where} = {value!r}: allowed values are {list(meta['choices'])}")
     return value
@@ -183,6 +185,11 @@ class SensorsConfig:
     position_noise: float = bounded(0.0, 1.0, "m")
     velocity_noise: float = bounded(0.0, 1.0, "m/s")
     attitude_noise: float = bounded(0.0, 0.2, "rad")
+    # slow drift of the estimated altitude (baro/GPS, as PX4's EKF2 on SIH): a seeded
+    # Ornstein-Uhlenbeck offset of stationary standard deviation z_drift and time constant
+    # z_drift_tau; 0 switches it off
+    z_drift: float = bounded(0.0, 2.0, "m", 0.0)
+    z_drift_tau: float = bounded(0.1, 1000.0, "s", 20.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,10 +197,11 @@ class AutopilotConfig:
     """PX4-like parameters of the emulated autopilot."""
 
     offboard_loss_timeout: float = bounded(0.1, 60.0, "s")  # COM_OF_LOSS_T
-    offboard_loss_hold_time: float = bounded(0.0, 60.0, "s")  # hold before landing
     takeoff_altitude: float = bounded(0.2, 100.0, "m")  # MIS_TAKEOFF_ALT
     land_speed: float = bounded(0.1, 5.0, "m/s")  # MPC_LAND_SPEED
     max_tilt: float = bounded(0.05, 1.4, "rad")
+    # COM_OBL_RC_ACT: 0 Position (no RC: descends and lands), 3 Return, 4 Land, 5 Hold
+    offboard_loss_action: int = field(default=0, metadata={"int_choices": (0, 3, 4, 5)})
 
 
 # --- effects: physical discrepancies hidden in the truth, each off by default ---------------

@@ -40,18 +40,19 @@ import logging
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_autopilot.autopilot.commander import Commander
+from sim_autopilot.autopilot.estimator import AltitudeDrift
 from sim_autopilot.autopilot.hold import AttitudeThrust, HoldController
 from sim_autopilot.config import EmulatorConfig
 from sim_autopilot.mavlink.faults import RX, is_setpoint
 from sim_autopilot.mavlink.server import MavlinkServer
 from sim_autopilot.mavlink.transport import Client, UdpTransport
-from sim_autopilot.physics.vehicle import InnerLoopCommand, TruthVehicle
+from sim_autopilot.physics.vehicle import InnerLoopCommand, TruthState, TruthVehicle
 from sim_autopilot.recording import TruthRecorder
 from sim_autopilot.wind.fields import WindField
 
@@ -100,6 +101,14 @@ class Emulator:
         self.server = MavlinkServer(transport, self.vehicle, self.commander, rate, options.lockstep)
         self.transport = transport
         server = self.server
+        self._drift = AltitudeDrift(
+            np.random.default_rng([seed, 0xA17]),  # a stream of its own, apart from the physics
+            cfg.sensors.z_drift,
+            cfg.sensors.z_drift_tau,
+            AUTOPILOT_DIVIDER / rate,
+        )
+        server.estimate = self._estimate(self._drift.offset)
+        self.commander.set_home(server.estimated())  # PX4 sets home at boot, again at arming
         self._waiting = False  # lockstep: a step is open, simulated time stands still
         transport.set_clock(lambda: server.t, self._deferrable if options.lockstep else None)
         self.recorder = recorder
@@ -122,9 +131,17 @@ class Emulator:
     def _set_inner(self, cmd: AttitudeThrust) -> None:
         self._inner = InnerLoopCommand(cmd.roll, cmd.pitch, cmd.yaw_rate, cmd.thrust)
 
+    def _estimate(self, z_offset: float) -> TruthState:
+        """The measured state with the estimator's altitude drift [m, up] added."""
+        s = self.vehicle.measured()
+        if z_offset == 0.0:
+            return s
+        x, y, z = s.p_enu
+        return replace(s, p_enu=(x, y, z + z_offset))
+
     def _autopilot(self) -> None:
         server = self.server
-        server.estimate = self.vehicle.measured()
+        server.estimate = self._estimate(self._drift.step())
         dt = AUTOPILOT_DIVIDER / self.options.physics_rate_hz
         self._set_inner(self.commander.update(server.t, dt, server.estimated()))
 

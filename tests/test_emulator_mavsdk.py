@@ -165,10 +165,12 @@ async def fly_with_mavsdk(grpc_port: int) -> None:
     await bounded(drone.connect(), "connect to mavsdk_server")
     await first(drone.core.connection_state(), lambda s: s.is_connected, "connected")
 
-    # telemetry: home at the TU Delft Cyberzoo, on the ground, facing east, battery full
+    # telemetry: home at PX4 SIH's default start point (SIH_LOC_LAT0/LON0/H0), on the
+    # ground, facing east, battery full
     position = await first(drone.telemetry.position(), lambda p: True, "position")
-    assert position.latitude_deg == pytest.approx(51.9899, abs=1e-4)
-    assert position.longitude_deg == pytest.approx(4.3754, abs=1e-4)
+    assert position.latitude_deg == pytest.approx(47.397742, abs=1e-4)
+    assert position.longitude_deg == pytest.approx(8.545594, abs=1e-4)
+    assert position.absolute_altitude_m == pytest.approx(489.4, abs=0.1)
     assert position.relative_altitude_m == pytest.approx(0.0, abs=0.05)
     attitude = await first(drone.telemetry.attitude_euler(), lambda a: True, "attitude")
     assert attitude.roll_deg == pytest.approx(0.0, abs=1.0)
@@ -200,7 +202,8 @@ async def fly_with_mavsdk(grpc_port: int) -> None:
     )
     await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, "Hold after takeoff")
 
-    # offboard attitude control: a setpoint before start, as MAVSDK requires
+    # offboard attitude control: one setpoint before start, as MAVSDK's docs do it (PX4 v1.16
+    # accepts OFFBOARD while the last setpoint is younger than COM_OF_LOSS_T)
     yaw_deg = (await first(drone.telemetry.attitude_euler(), lambda a: True, "yaw")).yaw_deg
     await bounded(drone.offboard.set_attitude(Attitude(0.0, 0.0, yaw_deg, 0.53)), "setpoint")
     await bounded(drone.offboard.start(), "offboard start")

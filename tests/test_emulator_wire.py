@@ -8,6 +8,7 @@ FRD body, quaternions NED -> FRD, aerospace Z-Y-X Euler angles in ATTITUDE.
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import select
@@ -35,6 +36,7 @@ OFFBOARD = (6, 0)
 HOLD = (4, 3)
 LAND = (4, 6)
 TAKEOFF = (4, 2)
+POSCTL = (3, 0)
 
 # SET_ATTITUDE_TARGET.type_mask: ignore the three body rates (attitude + thrust only)
 IGNORE_BODY_RATES = 1 | 2 | 4
@@ -123,7 +125,9 @@ class WireClient:
         system: int = GCS_SYSTEM,
         component: int = GCS_COMPONENT,
         answer: bool = True,
+        target: int = 1,
     ) -> None:
+        self.target = target  # the emulator's system id
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((HOST, 0))
         self.sock.connect((HOST, port))
@@ -159,7 +163,7 @@ class WireClient:
     def _on_message(self, msg: mavlink.MAVLink_message) -> None:
         if msg.get_type() == "BAD_DATA":
             return
-        if msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and msg.get_srcSystem() == 1:
+        if msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and msg.get_srcSystem() == self.target:
             if msg.ts1 > self._last_ts:  # re-sent requests repeat the same ts1
                 self._open = self._last_ts = msg.ts1
                 self.t = msg.ts1 * 1e-9
@@ -269,7 +273,7 @@ class WireClient:
         """COMMAND_LONG to 1/1 (missing params NaN) in an open step; returns its COMMAND_ACK."""
         p = list(params) + [NAN] * (7 - len(params))
         return self.request(
-            lambda: self.mav.command_long_send(1, 1, command, 0, *p),
+            lambda: self.mav.command_long_send(self.target, 1, command, 0, *p),
             lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
         )
 
@@ -279,7 +283,9 @@ class WireClient:
     def param_set(self, name: str, value: float) -> Received:
         """PARAM_SET in an open step; returns the PARAM_VALUE echo."""
         return self.request(
-            lambda: self.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32),
+            lambda: self.mav.param_set_send(
+                self.target, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32
+            ),
             lambda m: m.get_type() == "PARAM_VALUE" and _pname(m) == name,
         )
 
@@ -287,7 +293,7 @@ class WireClient:
         """SET_ATTITUDE_TARGET (attitude + thrust) from aerospace angles on NED/FRD."""
         self.mav.set_attitude_target_send(
             int(self.t * 1000),
-            1,
+            self.target,
             1,
             IGNORE_BODY_RATES,
             q_from_euler_zyx(roll, pitch, yaw),
@@ -312,7 +318,7 @@ def client(lockstep_emulator: EmulatorProcess) -> Iterator[WireClient]:
 
 
 def arm_and_take_off(c: WireClient) -> None:
-    """Arm, take off to MIS_TAKEOFF_ALT (1 m) and wait until Hold, settled."""
+    """Arm, take off to MIS_TAKEOFF_ALT (2.5 m) and wait until Hold, settled."""
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
     assert c.command(M.MAV_CMD_NAV_TAKEOFF).msg.result == M.MAV_RESULT_ACCEPTED
     c.step_until(text_contains("takeoff complete"), max_steps=100)
@@ -396,26 +402,142 @@ def test_takeoff_while_disarmed_is_refused_with_a_reason(client: WireClient) -> 
     client.step_until(text_contains("takeoff", "denied"), max_steps=2, since=since)
 
 
-@pytest.mark.parametrize(("param7", "altitude"), [(NAN, 1.0), (2.0, 2.0)])
-def test_takeoff_climbs_to_the_requested_altitude(
-    client: WireClient, param7: float, altitude: float
+def home_amsl(c: WireClient) -> float:
+    """HOME_POSITION.altitude [m AMSL], asked for with REQUEST_MESSAGE."""
+    since = len(c.log)
+    assert c.command(M.MAV_CMD_REQUEST_MESSAGE, 242).msg.result == M.MAV_RESULT_ACCEPTED
+    home = c.step_until(is_type("HOME_POSITION"), max_steps=2, since=since).msg
+    return float(home.altitude) / 1e3
+
+
+@pytest.mark.parametrize(("param7_above_home", "height"), [(NAN, 2.5), (2.0, 2.0)])
+def test_takeoff_climbs_to_the_requested_altitude_amsl(
+    client: WireClient, param7_above_home: float, height: float
 ) -> None:
-    """NAV_TAKEOFF param7 NaN: MIS_TAKEOFF_ALT (1 m); home is at 0 m AMSL here."""
+    """NAV_TAKEOFF param7 is AMSL (PX4): home altitude + 2 m climbs 2 m; NaN climbs
+    MIS_TAKEOFF_ALT (PX4's default 2.5 m) above home."""
     hb_10hz = client.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, 1e5)
     assert hb_10hz.msg.result == M.MAV_RESULT_ACCEPTED  # to see the short Takeoff mode
     arm = client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert arm.msg.result == M.MAV_RESULT_ACCEPTED
-    ack = client.command(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, param7)
+    home = home_amsl(client)
+    ack = client.command(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, home + param7_above_home)
     assert ack.msg.result == M.MAV_RESULT_ACCEPTED
     client.step_until(heartbeat_in(TAKEOFF), max_steps=3)
-    client.step_until(text_contains("takeoff complete"), max_steps=150)
+    client.step_until(text_contains("takeoff complete"), max_steps=200)
     client.step_until(heartbeat_in(HOLD), max_steps=25)
     client.steps(40)
-    assert -client.latest("LOCAL_POSITION_NED").z == pytest.approx(altitude, abs=0.1)
-    assert client.latest("GLOBAL_POSITION_INT").relative_alt == pytest.approx(
-        altitude * 1000, abs=100
-    )
+    assert -client.latest("LOCAL_POSITION_NED").z == pytest.approx(height, abs=0.1)
+    gpi = client.latest("GLOBAL_POSITION_INT")
+    assert gpi.relative_alt == pytest.approx(height * 1000, abs=100)
+    assert gpi.alt / 1e3 == pytest.approx(home + height, abs=0.1)
     assert client.latest("EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_IN_AIR
+
+
+def test_home_global_position_and_origin_agree_on_the_amsl_altitude(client: WireClient) -> None:
+    """PX4 SIH's default home (SIH_LOC_H0 489.4 m AMSL) in HOME_POSITION, GLOBAL_POSITION_INT
+    and GPS_GLOBAL_ORIGIN alike (no altitude drift in the test emulator file)."""
+    home = home_amsl(client)
+    assert home == pytest.approx(489.4, abs=0.01)
+    since = len(client.log)
+    assert client.command(M.MAV_CMD_REQUEST_MESSAGE, 49).msg.result == M.MAV_RESULT_ACCEPTED
+    origin = client.step_until(is_type("GPS_GLOBAL_ORIGIN"), max_steps=2, since=since).msg
+    assert origin.altitude / 1e3 == pytest.approx(489.4, abs=0.001)
+    gpi = client.step_until(is_type("GLOBAL_POSITION_INT"), max_steps=2).msg
+    assert gpi.alt / 1e3 == pytest.approx(home, abs=0.02)
+    assert gpi.relative_alt == pytest.approx(0, abs=20)
+
+
+def test_takeoff_below_the_vehicle_is_already_higher_and_does_not_climb(
+    client: WireClient,
+) -> None:
+    """Param 7 = 1 m (a height above home, sent as if it were AMSL): PX4 accepts, says
+    "Already higher than takeoff altitude", sits in Takeoff on the ground and disarms after
+    COM_DISARM_PRFLT (10 s) with the mode kept (measured on PX4 v1.16 SIH)."""
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
+    since = len(client.log)
+    ack = client.command(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, 1.0)
+    assert ack.msg.result == M.MAV_RESULT_ACCEPTED
+    client.step_until(text_contains("already higher than takeoff"), max_steps=2, since=since)
+    client.step_until(heartbeat_in(TAKEOFF), max_steps=25)
+    disarmed = client.step_until(
+        lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        max_steps=240,
+    )
+    assert main_sub(disarmed.msg.custom_mode) == TAKEOFF
+    zs = [-r.msg.z for r in client.messages("LOCAL_POSITION_NED", since)]
+    assert max(zs) < 0.05
+
+
+def test_takeoff_nan_in_the_air_climbs_mis_takeoff_alt_above_the_vehicle(
+    client: WireClient,
+) -> None:
+    """In the air, NaN climbs MIS_TAKEOFF_ALT above where the vehicle is (PX4 SIH: from 1.8 m
+    to 4.2 m); a lower AMSL target is "already higher": no climb, Hold stays."""
+    arm_and_take_off(client)
+    z0 = -client.latest("LOCAL_POSITION_NED").z
+    assert client.command(M.MAV_CMD_NAV_TAKEOFF).msg.result == M.MAV_RESULT_ACCEPTED
+    client.step_until(text_contains("takeoff complete"), max_steps=200)
+    client.steps(40)
+    z1 = -client.latest("LOCAL_POSITION_NED").z
+    assert z1 - z0 == pytest.approx(2.5, abs=0.15)
+    since = len(client.log)
+    low = home_amsl(client) + 1.0
+    assert client.command(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, low).msg.result == 0
+    client.step_until(text_contains("already higher"), max_steps=2, since=since)
+    hb = client.step_until(is_type("HEARTBEAT"), max_steps=25).msg
+    assert main_sub(hb.custom_mode) == HOLD
+    assert -client.latest("LOCAL_POSITION_NED").z == pytest.approx(z1, abs=0.1)
+
+
+def test_command_ack_comes_before_the_heartbeat_that_shows_the_change(
+    client: WireClient,
+) -> None:
+    """PX4: the ACK at once, the change in the next regular 1 Hz heartbeat, no extra one."""
+    first = client.step_until(is_type("HEARTBEAT"), max_steps=25)
+    client.steps(5)
+    ack = client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.msg.result == M.MAV_RESULT_ACCEPTED
+    since = len(client.log)
+    armed = client.step_until(
+        lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        max_steps=25,
+        since=since,
+    )
+    assert armed.t > ack.t
+    beats = [r.t for r in client.messages("HEARTBEAT") if r.t >= first.t]
+    gaps = [b - a for a, b in itertools.pairwise(beats)]
+    assert all(g == pytest.approx(1.0, abs=1e-6) for g in gaps), gaps
+
+
+def test_heartbeat_base_mode_flags_are_px4s(client: WireClient) -> None:
+    """Measured on PX4 v1.16 SITL: Hold disarmed 29, Hold armed 157."""
+    assert client.step_until(is_type("HEARTBEAT"), max_steps=25).msg.base_mode == 29
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
+    armed = client.step_until(
+        lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        max_steps=25,
+    )
+    assert armed.msg.base_mode == 157
+
+
+def test_system_id_option_answers_from_that_system(emulator_factory: EmulatorFactory) -> None:
+    """``--system-id 5`` poses as PX4 instance 4: heartbeat, acks and commands to system 5."""
+    emu = emulator_factory(lockstep=True, extra=("--system-id", "5"))
+    c = WireClient(emu.port, target=5)
+    try:
+        c.step()
+        hb = c.step_until(is_type("HEARTBEAT"), max_steps=25).msg
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (5, 1)
+        ack = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.msg.get_srcSystem() == 5
+        assert ack.msg.result == M.MAV_RESULT_ACCEPTED
+        since = len(c.log)
+        c.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, *[NAN] * 6)
+        c.steps(3)
+        assert not c.messages("COMMAND_ACK", since)  # system 1 is not us
+    finally:
+        c.close()
 
 
 def test_disarm_in_the_air_is_refused(client: WireClient) -> None:
@@ -432,7 +554,7 @@ def test_arm_in_offboard_without_a_setpoint_stream_is_refused(client: WireClient
     client.steps(3)
     assert client.set_mode(OFFBOARD).msg.result == M.MAV_RESULT_ACCEPTED  # disarmed: allowed
     client.on_step = None
-    client.steps(20)  # the stream is stale after 0.5 s
+    client.steps(22)  # the stream is stale after COM_OF_LOSS_T (1 s)
     since = len(client.log)
     ack = client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.msg.result == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -510,7 +632,15 @@ def test_commands_to_another_system_are_ignored(client: WireClient) -> None:
 # --- offboard and its failsafe -------------------------------------------------------------------
 
 
-def test_offboard_is_refused_without_a_setpoint_stream(client: WireClient) -> None:
+def test_offboard_while_disarmed_is_accepted_without_setpoints(client: WireClient) -> None:
+    """PX4 v1.16: disarmed, the mode switch is accepted; arming is what needs the stream."""
+    ack = client.set_mode(OFFBOARD)
+    assert ack.msg.result == M.MAV_RESULT_ACCEPTED
+    client.step_until(heartbeat_in(OFFBOARD), max_steps=25)
+
+
+def test_offboard_while_armed_is_refused_without_a_setpoint(client: WireClient) -> None:
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
     since = len(client.log)
     ack = client.set_mode(OFFBOARD)
     assert ack.msg.result == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -519,15 +649,46 @@ def test_offboard_is_refused_without_a_setpoint_stream(client: WireClient) -> No
     assert main_sub(client.latest("HEARTBEAT").custom_mode) == HOLD
 
 
-def test_offboard_is_accepted_with_a_setpoint_stream(client: WireClient) -> None:
+def test_offboard_while_armed_is_accepted_after_one_setpoint(client: WireClient) -> None:
+    """PX4 v1.16 (offboardCheck.cpp): available while the last setpoint is younger than
+    COM_OF_LOSS_T; one setpoint is enough (what MAVSDK's offboard.start() relies on)."""
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
     client.on_step = lambda c: c.attitude_setpoint(0.0, 0.0, math.pi / 2, 0.0)
-    client.steps(3)
+    client.steps(1)
+    client.on_step = None
     ack = client.set_mode(OFFBOARD)
     assert ack.msg.result == M.MAV_RESULT_ACCEPTED
-    client.step_until(heartbeat_in(OFFBOARD), max_steps=25)
 
 
-def test_offboard_loss_holds_then_lands_and_disarms(client: WireClient) -> None:
+@pytest.mark.parametrize(("age_steps", "result"), [(18, 0), (22, 1)])
+def test_offboard_needs_a_setpoint_younger_than_com_of_loss_t(
+    client: WireClient, age_steps: int, result: int
+) -> None:
+    """A setpoint 0.9 s old is enough, 1.1 s old is not (PX4 SIH: 0.8 s yes, 1.2 s no)."""
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
+    client.on_step = lambda c: c.attitude_setpoint(0.0, 0.0, math.pi / 2, 0.0)
+    client.steps(1)
+    client.on_step = None
+    client.steps(age_steps)
+    assert client.set_mode(OFFBOARD).msg.result == result
+
+
+def descend_and_disarm(c: WireClient, settle_steps: int) -> mavlink.MAVLink_message:
+    """After ``settle_steps``, the descent is at MPC_LAND_SPEED (0.7 m/s, NED down; PX4 SIH
+    descended at 0.69-0.88 m/s in Land); returns the first disarmed heartbeat."""
+    c.steps(settle_steps)
+    vz = [r.msg.vz for r in c.messages("LOCAL_POSITION_NED")[-15:]]
+    assert sum(vz) / len(vz) == pytest.approx(0.7, abs=0.12)
+    return c.step_until(
+        lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+        max_steps=300,
+    ).msg
+
+
+def test_offboard_loss_falls_back_to_position_descends_and_disarms(client: WireClient) -> None:
+    """Default COM_OBL_RC_ACT (0) without RC, as PX4 v1.16 SIH does it: Position mode after
+    COM_OF_LOSS_T, a descent at MPC_LAND_SPEED where it is, landing, auto-disarm; then the
+    heartbeat shows the user's mode (OFFBOARD) again."""
     arm_and_take_off(client)
     enter_offboard_level(client)
     client.steps(10)  # the last of these sends the last setpoint, at client.t
@@ -535,26 +696,38 @@ def test_offboard_loss_holds_then_lands_and_disarms(client: WireClient) -> None:
     client.on_step = None
     since = len(client.log)
 
-    lost = client.step_until(text_contains("offboard", "lost", "hold"), max_steps=30, since=since)
+    lost = client.step_until(text_contains("failsafe", "offboard"), max_steps=30, since=since)
     # produced in (lost.t, lost.t + STEP]: after COM_OF_LOSS_T = 1 s, within one more step
     assert t_sp + 1.0 - STEP_S - 1e-9 <= lost.t <= t_sp + 1.0 + 1e-9
     hb = client.step_until(is_type("HEARTBEAT"), max_steps=25).msg
-    assert main_sub(hb.custom_mode) == HOLD
-    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-
-    landing = client.step_until(text_contains("offboard", "landing"), max_steps=60)
-    assert landing.t - lost.t == pytest.approx(2.0, abs=STEP_S + 1e-9)  # offboard_loss_hold_time
-    client.step_until(heartbeat_in(LAND), max_steps=25)
-
-    disarmed = client.step_until(
-        lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
-        max_steps=200,
-    )
-    assert disarmed.t > landing.t
+    assert main_sub(hb.custom_mode) == POSCTL
+    assert hb.base_mode == 209  # PX4's Position mode, armed
+    disarmed = descend_and_disarm(client, 30)
+    assert main_sub(disarmed.custom_mode) == OFFBOARD
     texts = [statustext(r.msg).lower() for r in client.messages("STATUSTEXT", since)]
     assert any("landing detected" in t for t in texts)
     assert client.latest("EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_ON_GROUND
     assert client.latest("LOCAL_POSITION_NED").z == pytest.approx(0.0, abs=0.05)
+
+
+def test_setpoints_that_come_back_return_to_offboard(client: WireClient) -> None:
+    """PX4 v1.16 SIH: the Position fallback clears when setpoints resume (measured 2.6 s
+    after the last one, back in OFFBOARD at the next heartbeat)."""
+    arm_and_take_off(client)
+    enter_offboard_level(client)
+    on_step = client.on_step
+    client.on_step = None
+    client.step_until(text_contains("failsafe", "offboard"), max_steps=30)
+    client.step_until(heartbeat_in(POSCTL), max_steps=25)
+    client.on_step = on_step
+    client.step_until(heartbeat_in(OFFBOARD), max_steps=25)
+
+
+def test_land_descends_at_mpc_land_speed(client: WireClient) -> None:
+    arm_and_take_off(client)
+    assert client.command(M.MAV_CMD_NAV_LAND).msg.result == M.MAV_RESULT_ACCEPTED
+    disarmed = descend_and_disarm(client, 50)
+    assert main_sub(disarmed.custom_mode) == HOLD  # PX4: Hold after a landing disarm
 
 
 def test_a_silent_lockstep_client_still_meets_the_offboard_failsafe(
@@ -570,20 +743,21 @@ def test_a_silent_lockstep_client_still_meets_the_offboard_failsafe(
         t_dead = c.t
         # the companion dies: no answers, no setpoints; after 0.3 s wall the emulator paces
         # in real time, so COM_OF_LOSS_T still runs out (bounded in wall time, generously)
-        c.listen_until(text_contains("offboard", "lost"), timeout_s=WALL_TIMEOUT_S)
+        c.listen_until(text_contains("failsafe", "offboard"), timeout_s=WALL_TIMEOUT_S)
         assert c.t >= t_dead + 1.0 - STEP_S, "simulated time went on without answers"
-        c.listen_until(heartbeat_in(HOLD), timeout_s=WALL_TIMEOUT_S)
+        c.listen_until(heartbeat_in(POSCTL), timeout_s=WALL_TIMEOUT_S)
     finally:
         c.close()
 
 
 def test_setpoint_with_a_bad_quaternion_does_not_keep_offboard_alive(client: WireClient) -> None:
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == M.MAV_RESULT_ACCEPTED
     client.on_step = lambda c: c.attitude_setpoint(0.0, 0.0, math.pi / 2, 0.0)
     client.steps(3)
     client.on_step = lambda c: c.mav.set_attitude_target_send(
         0, 1, 1, IGNORE_BODY_RATES, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5
     )
-    client.steps(12)  # > 0.5 s of invalid setpoints only: the stream is stale
+    client.steps(22)  # > COM_OF_LOSS_T of invalid setpoints only: no offboard
     ack = client.set_mode(OFFBOARD)
     assert ack.msg.result == M.MAV_RESULT_TEMPORARILY_REJECTED
 
@@ -661,7 +835,8 @@ def test_request_message_home_position(client: WireClient) -> None:
     assert ack.msg.result == M.MAV_RESULT_ACCEPTED
     home = client.step_until(is_type("HOME_POSITION"), max_steps=2, since=since).msg
     assert home.latitude != 0 and home.longitude != 0
-    assert (home.x, home.y, home.z) == (0.0, 0.0, 0.0)
+    # home is the estimate at boot (noise 2 mm in the test file), in the local frame
+    assert (home.x, home.y, home.z) == pytest.approx((0.0, 0.0, 0.0), abs=0.02)
 
 
 def test_request_message_gps_global_origin(client: WireClient) -> None:
@@ -671,7 +846,7 @@ def test_request_message_gps_global_origin(client: WireClient) -> None:
     origin = client.step_until(is_type("GPS_GLOBAL_ORIGIN"), max_steps=2, since=since).msg
     home = client.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
     assert home.msg.result == M.MAV_RESULT_ACCEPTED
-    assert origin.latitude == client.latest("HOME_POSITION").latitude
+    assert origin.latitude == pytest.approx(client.latest("HOME_POSITION").latitude, abs=2)
 
 
 def test_request_message_unknown_id_is_not_accepted(client: WireClient) -> None:
@@ -769,7 +944,7 @@ def test_payload_set_in_flight_is_absorbed_by_the_hold_controller(client: WireCl
     client.steps(200)  # 10 s: the integrator takes the new weight
     after = hover_thrust(client, len(client.log) - 100)
     assert after > before + 0.05  # a third more weight needs clearly more thrust
-    assert -client.latest("LOCAL_POSITION_NED").z == pytest.approx(1.0, abs=0.1)
+    assert -client.latest("LOCAL_POSITION_NED").z == pytest.approx(2.5, abs=0.1)  # MIS_TAKEOFF_ALT
 
 
 # --- determinism, several clients, garbage -------------------------------------------------------

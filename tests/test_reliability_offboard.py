@@ -1,9 +1,10 @@
 """Killing either side mid-flight (subprocesses, SIGKILL): the failsafes and the flight logs.
 
-- The companion dies (SIGKILL) while it flies a real-time emulator started on its own: the
-  emulator holds within COM_OF_LOSS_T (1.0 s) of the last setpoint, lands after the hold time,
-  disarms, and says so in STATUSTEXT and in its truth recording (``/events``); the companion's
-  MCAP reads up to its last chunk.
+- The companion dies (SIGKILL) while it flies a real-time emulator started on its own: as PX4
+  v1.16 with default parameters and no RC, the emulator falls back to Position mode
+  (COM_OBL_RC_ACT 0) COM_OF_LOSS_T (1.0 s) after the last setpoint, descends at MPC_LAND_SPEED,
+  lands, disarms, and says so in STATUSTEXT and in its truth recording (``/events``); the
+  companion's MCAP reads up to its last chunk.
 - The emulator dies (SIGKILL): the companion streams a level hover, asks for HOLD and exits
   with code 1 and a clear message; its MCAP is finalised; the emulator's truth MCAP reads up to
   its last chunk. Both in real time (``--connect``) and in lockstep (the bundled emulator).
@@ -41,9 +42,9 @@ pytestmark = pytest.mark.slow
 
 M = mavlink
 HOST = "127.0.0.1"
-OFFBOARD, HOLD, LAND = (6, 0), (4, 3), (4, 6)
+OFFBOARD, POSCTL = (6, 0), (3, 0)
 COM_OF_LOSS_T = 1.0  # config/emulator/default.toml
-HOLD_TIME_S = 2.0  # offboard_loss_hold_time
+LAND_SPEED = 0.7  # MPC_LAND_SPEED [m/s]
 WAIT_S = 30.0  # wall bound of any single wait
 
 
@@ -168,15 +169,14 @@ def test_sigkill_of_the_companion_holds_then_lands(
         t_kill = time.monotonic()
         companion.wait(10)
 
-        t_lost, _ = listener.until(text("offboard", "lost", "hold"), "offboard loss detected")
+        t_lost, _ = listener.until(text("failsafe", "offboard"), "offboard loss detected")
         # COM_OF_LOSS_T after the last setpoint (sent at most one 50 ms period before the kill)
         print(f"offboard loss detected {t_lost - t_kill:.3f} s after the SIGKILL")
         assert COM_OF_LOSS_T - 0.1 <= t_lost - t_kill <= COM_OF_LOSS_T + 0.6
-        listener.until(heartbeat(HOLD, armed=True), "Hold", 3.0)
-        t_land, _ = listener.until(text("offboard", "lost", "landing"), "failsafe landing")
-        assert t_land - t_lost == pytest.approx(HOLD_TIME_S, abs=0.5)
-        listener.until(heartbeat(LAND), "Land", 3.0)
-        listener.until(disarmed, "disarmed after touchdown")
+        listener.until(heartbeat(POSCTL, armed=True), "Position (COM_OBL_RC_ACT 0)", 3.0)
+        t_off, _ = listener.until(disarmed, "disarmed after touchdown")
+        # PX4 v1.16: after the disarm the heartbeat shows the user's mode, OFFBOARD, again
+        listener.until(heartbeat(OFFBOARD, armed=False), "OFFBOARD, disarmed", 3.0)
         assert emu.proc.poll() is None, "the emulator survived"
     finally:
         if companion.poll() is None:
@@ -185,35 +185,33 @@ def test_sigkill_of_the_companion_holds_then_lands(
         listener.close()
 
     positions = [m for _, m in listener.log if m.get_type() == "LOCAL_POSITION_NED"]
-    hold = [
+    descent = [
         m
         for t, m in listener.log
-        if t_lost + 0.2 < t < t_land and m.get_type() == "LOCAL_POSITION_NED"
+        if t_lost + 1.5 < t < t_off - 3.0 and m.get_type() == "LOCAL_POSITION_NED" and m.vz > 0.3
     ]
-    assert hold, "no position during the hold"
-    assert max(math.hypot(m.vx, m.vy) for m in hold[len(hold) // 2 :]) < 0.3, "not holding"
-    landing = [m for t, m in listener.log if t > t_land and m.get_type() == "LOCAL_POSITION_NED"]
-    # the emulator's Land descends at about 1 m/s (MPC_LAND_SPEED 0.7 m/s plus its position
-    # loop); a crash would show several m/s
-    assert max(m.vz for m in landing) < 1.5, "a hard descent (NED vz is down)"
+    assert descent, "no descent in Position mode"
+    assert max(math.hypot(m.vx, m.vy) for m in descent) < 0.3, "not holding x, y"
+    # MPC_LAND_SPEED 0.7 m/s (PX4 SIH: 0.7-0.84 m/s in this fallback); a crash shows several m/s
+    mean_vz = sum(m.vz for m in descent) / len(descent)
+    assert mean_vz == pytest.approx(LAND_SPEED, abs=0.15), "NED vz is down"
     assert -positions[-1].z == pytest.approx(0.0, abs=0.05)
 
     assert emu.stop() == 0
     rec = read_recording(truth)
     assert not rec.truncated
     events = {m.data["text"]: m.data["t"] for m in rec.topic("/events")}
-    lost = events["Offboard signal lost: holding position"]
-    landing = events["Offboard signal lost: landing"]
-    assert landing - lost == pytest.approx(HOLD_TIME_S, abs=0.01)  # simulated time
-    assert {"Armed by external command", "Landing detected", "Disarmed after landing"} <= set(
-        events
-    )
+    lost = events["Failsafe activated: offboard lost, POSCTL"]
+    assert {"Armed by external command", "Landing detected", "Disarmed by landing"} <= set(events)
     rows = rec.topic("/truth/flightlog")
     modes = [r.data["mode"] for r in rows]
     first_offboard = modes.index("OFFBOARD")
     after = list(dict.fromkeys(modes[first_offboard:]))
-    assert after[:3] == ["OFFBOARD", "AUTO_LOITER", "AUTO_LAND"]
-    last_offboard_t = max(r.data["t"] for r in rows if r.data["mode"] == "OFFBOARD")
+    assert after[:2] == ["OFFBOARD", "POSCTL"]
+    assert modes[-1] == "OFFBOARD"  # disarmed: the fallback has ended
+    last_offboard_t = max(
+        r.data["t"] for r in rows if r.data["mode"] == "OFFBOARD" and r.data["t"] < lost + 1.0
+    )
     assert last_offboard_t <= lost + 0.05
     assert rows[-1].data["armed"] is False and rows[-1].data["z"] < 0.05
 

@@ -374,7 +374,7 @@ def test_allow_unsigned_sysid_lets_that_client_command(
     try:
         c.step()
         arm_and_take_off(c)  # every command answered, lockstep stepped by its answers
-        assert -c.latest("LOCAL_POSITION_NED").z == pytest.approx(1.0, abs=0.1)
+        assert -c.latest("LOCAL_POSITION_NED").z == pytest.approx(2.5, abs=0.1)  # MIS_TAKEOFF_ALT
     finally:
         c.close()
 
@@ -389,6 +389,7 @@ class BoundClient(WireClient):
         self.parser = M.MAVLink(None)
         self.parser.robust_parsing = True
         self.answer = True
+        self.target = 1
         self.log = []
         self.t = 0.0
         self.on_step = None

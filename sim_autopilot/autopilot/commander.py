@@ -5,14 +5,24 @@ calls :meth:`Commander.update` once per autopilot tick with the estimated state,
 returns the inner-loop attitude/thrust command for the physics. Every state change it wants
 the operator to know about is queued as a (severity, text) STATUSTEXT event.
 
-Rules, as PX4 (v1.14/1.15) applies them:
-- OFFBOARD is entered only while the setpoint stream is fresh (>= 2 setpoints, the last one
-  less than 0.5 s old, i.e. faster than 2 Hz); arming in OFFBOARD needs the same.
-- Offboard loss: no setpoint for ``offboard_loss_timeout`` (COM_OF_LOSS_T) -> Hold for
-  ``offboard_loss_hold_time``, then Land (no RC, so PX4's fallback ends in a landing).
+Rules, as PX4 v1.16 SITL applies them (measured on ``../shared/px4_sih``, see
+docs/reliability.md "PX4 semantics"):
+- Offboard is available while the last setpoint is younger than ``offboard_loss_timeout``
+  (COM_OF_LOSS_T, PX4's offboardCheck.cpp): one setpoint is enough. Disarmed, DO_SET_MODE
+  OFFBOARD is accepted anyway; armed, it is refused without a setpoint, and so is arming in
+  OFFBOARD.
+- Offboard loss (armed, the user's mode is OFFBOARD, no setpoint for COM_OF_LOSS_T): the
+  COM_OBL_RC_ACT fallback (default 0, Position mode). Without RC, Position mode descends at
+  MPC_LAND_SPEED where it is, lands and disarms. Setpoints that come back return to OFFBOARD.
+  After a disarm the heartbeat shows the user's mode again (OFFBOARD).
+- NAV_TAKEOFF to a height (ENU up, local frame; the server converts PX4's AMSL param 7);
+  NaN: MIS_TAKEOFF_ALT above home on the ground, above the vehicle in the air. A target not
+  above the vehicle: "Already higher than takeoff altitude", accepted, no climb (on the
+  ground it sits in Takeoff until the preflight auto-disarm).
+- Home is set at arming (the estimated position).
 - State of charge below ``soc_critical`` -> Land (COM_LOW_BAT_ACT), once per flight.
-- Auto-disarm 2 s after landing (COM_DISARM_LAND) and 10 s after arming without taking off
-  (COM_DISARM_PRFLT).
+- Auto-disarm 2 s after landing (COM_DISARM_LAND; after Land, Takeoff or Return the mode
+  becomes Hold) and 10 s after arming without taking off (COM_DISARM_PRFLT; mode kept).
 """
 
 from __future__ import annotations
@@ -28,9 +38,13 @@ from sim_autopilot.config import AutopilotConfig, BatteryConfig
 
 DISARM_LAND_S = 2.0  # COM_DISARM_LAND
 DISARM_PREFLIGHT_S = 10.0  # COM_DISARM_PRFLT
-OFFBOARD_FRESH_S = 0.5  # a stream faster than 2 Hz
 TAKEOFF_SPEED = 1.5  # MPC_TKO_SPEED [m/s]
 IDLE_THRUST = 0.05  # normalised thrust of spinning props on the ground
+RAMP_LEAD_M = 1.5  # how far a moving height setpoint may run ahead of the vehicle [m]
+# COM_OBL_RC_ACT values the emulator implements -> the fallback mode
+OFFBOARD_LOSS_ACTIONS = {0: Mode.POSCTL, 3: Mode.AUTO_RTL, 4: Mode.AUTO_LAND, 5: Mode.AUTO_LOITER}
+# modes that descend where the vehicle is (Position mode without RC sticks, as PX4 SIH does)
+DESCENDING = (Mode.AUTO_LAND, Mode.POSCTL, Mode.AUTO_RTL)
 
 
 class Result(enum.IntEnum):
@@ -90,18 +104,23 @@ class Commander:
         self.config = cfg
         self.battery = battery
         self._hold = hold
-        self.mode = Mode.AUTO_LOITER
+        self.mode = Mode.AUTO_LOITER  # what runs (PX4's nav_state)
+        self._intent = Mode.AUTO_LOITER  # what the user asked for
         self.armed = False
         self.events: deque[tuple[int, str]] = deque()
-        self._setpoint_times: deque[float] = deque(maxlen=4)
+        self.home: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ENU [m], local frame
+        self.home_yaw = 0.0
+        self._last_setpoint_t = -math.inf
         self._setpoint: OffboardSetpoint | None = None
         self._last: AttitudeThrust = AttitudeThrust(0.0, 0.0, 0.0, 0.0)
         self._target = (0.0, 0.0, 0.0)
         self._target_yaw = 0.0
+        self._climb = False  # Takeoff: a climb is under way
+        self._ramp_z = 0.0  # height setpoint moving at the climb / descent rate [m, up]
         self._armed_at = 0.0
         self._landed_since: float | None = None
         self._took_off = False
-        self._failsafe_hold_until: float | None = None
+        self._failsafe = False
         self._battery_warned = False
         self._battery_landing = False
         self._last_state: EstimatedState | None = None
@@ -111,14 +130,18 @@ class Commander:
     def _say(self, severity: Severity, text: str) -> None:
         self.events.append((int(severity), text))
 
-    def offboard_fresh(self, t: float) -> bool:
-        """True while the offboard setpoint stream is faster than 2 Hz."""
-        times = self._setpoint_times
-        return len(times) >= 2 and t - times[-1] < OFFBOARD_FRESH_S
+    def set_home(self, state: EstimatedState) -> None:
+        """Home at the estimated position (at boot and at arming, as PX4)."""
+        self.home = state.p
+        self.home_yaw = state.yaw
+
+    def offboard_available(self, t: float) -> bool:
+        """True while the last setpoint is younger than COM_OF_LOSS_T."""
+        return t - self._last_setpoint_t < self.config.offboard_loss_timeout
 
     def on_setpoint(self, t: float, setpoint: OffboardSetpoint) -> None:
         """A SET_ATTITUDE_TARGET arrived at simulated time ``t``."""
-        self._setpoint_times.append(t)
+        self._last_setpoint_t = t
         self._setpoint = setpoint
 
     def apply_setpoint_now(self, state: EstimatedState) -> AttitudeThrust:
@@ -142,7 +165,7 @@ class Commander:
         if self.armed:
             return Result.ACCEPTED
         failure = None if force else self._preflight_failure(state)
-        if failure is None and self.mode is Mode.OFFBOARD and not self.offboard_fresh(t):
+        if failure is None and self.mode is Mode.OFFBOARD and not self.offboard_available(t):
             failure = "Arming denied: offboard setpoints not streaming"
         if failure is not None:
             self._say(Severity.CRITICAL, failure)
@@ -154,6 +177,7 @@ class Commander:
         self._battery_landing = False
         self._hold.reset()
         self._set_hold_target(state)
+        self.set_home(state)
         self._say(Severity.INFO, "Armed by external command")
         return Result.ACCEPTED
 
@@ -169,14 +193,14 @@ class Commander:
 
     def _disarm(self, text: str) -> None:
         self.armed = False
-        self._failsafe_hold_until = None
-        if self.mode in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL):
-            self.mode = Mode.AUTO_LOITER
+        if self._failsafe:  # the fallback ends; the heartbeat shows the user's mode again
+            self._failsafe = False
+            self.mode = self._intent
         self._say(Severity.INFO, text)
 
     def set_mode(self, t: float, mode: Mode, state: EstimatedState) -> Result:
-        """DO_SET_MODE to ``mode``; OFFBOARD needs a fresh setpoint stream."""
-        if mode is Mode.OFFBOARD and not self.offboard_fresh(t):
+        """DO_SET_MODE to ``mode``; armed, OFFBOARD needs a setpoint within COM_OF_LOSS_T."""
+        if mode is Mode.OFFBOARD and self.armed and not self.offboard_available(t):
             self._say(Severity.CRITICAL, "Switching to Offboard is currently not available")
             return Result.TEMPORARILY_REJECTED
         if mode is Mode.AUTO_TAKEOFF:
@@ -185,13 +209,23 @@ class Commander:
         return Result.ACCEPTED
 
     def takeoff(self, t: float, state: EstimatedState, altitude: float) -> Result:
-        """MAV_CMD_NAV_TAKEOFF: climb to ``altitude`` [m above home] (NaN: MIS_TAKEOFF_ALT)."""
+        """MAV_CMD_NAV_TAKEOFF to ``altitude`` [m, ENU up in the local frame]; NaN:
+        MIS_TAKEOFF_ALT above home (on the ground) or above the vehicle (in the air)."""
         if not self.armed:
             self._say(Severity.CRITICAL, "Takeoff denied: disarmed")
             return Result.TEMPORARILY_REJECTED
-        alt = self.config.takeoff_altitude if not math.isfinite(altitude) else altitude
+        if not math.isfinite(altitude):
+            base = self.home[2] if state.landed else state.p[2]
+            altitude = base + self.config.takeoff_altitude
+        if altitude <= state.p[2]:
+            self._say(Severity.WARNING, "Already higher than takeoff altitude")
+            if state.landed:
+                self._enter(Mode.AUTO_TAKEOFF, state)
+                self._climb = False
+            return Result.ACCEPTED
         self._enter(Mode.AUTO_TAKEOFF, state)
-        self._target = (state.p[0], state.p[1], max(alt, 0.2))
+        self._target = (state.p[0], state.p[1], altitude)
+        self._climb = True
         return Result.ACCEPTED
 
     def land(self, state: EstimatedState) -> Result:
@@ -202,12 +236,16 @@ class Commander:
     def _set_hold_target(self, state: EstimatedState) -> None:
         self._target = state.p
         self._target_yaw = state.yaw
+        self._ramp_z = state.p[2]
 
-    def _enter(self, mode: Mode, state: EstimatedState) -> None:
+    def _enter(self, mode: Mode, state: EstimatedState, failsafe: bool = False) -> None:
+        """Switch to ``mode``; a user's choice unless ``failsafe`` (a fallback)."""
         if mode is not self.mode:
             self._say(Severity.INFO, f"Mode: {mode.name}")
+        if not failsafe:
+            self._intent = mode
+        self._failsafe = failsafe
         self.mode = mode
-        self._failsafe_hold_until = None
         if mode is not Mode.OFFBOARD:
             self._hold.reset()
             self._set_hold_target(state)
@@ -244,7 +282,9 @@ class Commander:
             self._landed_since = t
             self._say(Severity.INFO, "Landing detected")
         elif t - self._landed_since > DISARM_LAND_S:
-            self._disarm("Disarmed after landing")
+            if self.mode in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL):
+                self.mode = self._intent = Mode.AUTO_LOITER
+            self._disarm("Disarmed by landing")
 
     def _check_failsafes(self, t: float, state: EstimatedState) -> None:
         soc = state.soc
@@ -255,15 +295,16 @@ class Commander:
             self._battery_landing = True
             self._say(Severity.CRITICAL, "Critical battery: landing")
             self._enter(Mode.AUTO_LAND, state)
-        if self.mode is Mode.OFFBOARD:
-            last = self._setpoint_times[-1] if self._setpoint_times else -math.inf
-            if t - last > self.config.offboard_loss_timeout:
-                self._say(Severity.CRITICAL, "Offboard signal lost: holding position")
-                self._enter(Mode.AUTO_LOITER, state)
-                self._failsafe_hold_until = t + self.config.offboard_loss_hold_time
-        elif self._failsafe_hold_until is not None and t >= self._failsafe_hold_until:
-            self._say(Severity.CRITICAL, "Offboard signal lost: landing")
-            self._enter(Mode.AUTO_LAND, state)
+        if self._intent is not Mode.OFFBOARD:
+            return
+        available = self.offboard_available(t)
+        if self.mode is Mode.OFFBOARD and not available:
+            fallback = OFFBOARD_LOSS_ACTIONS[self.config.offboard_loss_action]
+            self._say(Severity.CRITICAL, f"Failsafe activated: offboard lost, {fallback.name}")
+            self._enter(fallback, state, failsafe=True)
+        elif self._failsafe and available:
+            self._say(Severity.INFO, "Failsafe cleared: offboard back")
+            self._enter(Mode.OFFBOARD, state)
 
     def _offboard_command(self, state: EstimatedState) -> AttitudeThrust:
         sp, last = self._setpoint, self._last
@@ -286,20 +327,22 @@ class Commander:
     def _auto_command(self, dt: float, state: EstimatedState) -> AttitudeThrust:
         target = self._target
         v_ff = (0.0, 0.0, 0.0)
-        if self.mode is Mode.AUTO_TAKEOFF:
+        descending = self.mode in DESCENDING
+        if self.mode is Mode.AUTO_TAKEOFF and self._climb:
             to_go = target[2] - state.p[2]
             if to_go <= 0.05 or (to_go < 0.15 and state.v[2] < 0.3):
                 self._say(Severity.INFO, "Takeoff complete")
                 self._enter(Mode.AUTO_LOITER, state)
                 target = self._target = (target[0], target[1], target[2])
             else:  # climb at MPC_TKO_SPEED, slowing down over the last metre
-                v_ff = (0.0, 0.0, min(TAKEOFF_SPEED, 1.2 * to_go))
-                target = (target[0], target[1], min(target[2], state.p[2] + 0.3))
-        elif self.mode in (Mode.AUTO_LAND, Mode.AUTO_RTL):
+                rate = min(TAKEOFF_SPEED, 1.2 * to_go)
+                v_ff = (0.0, 0.0, rate)
+                target = (target[0], target[1], self._ramp(state, rate * dt, target[2]))
+        elif descending:  # at MPC_LAND_SPEED
             speed = self.config.land_speed
             v_ff = (0.0, 0.0, -speed)
-            target = (target[0], target[1], state.p[2] - 0.5 * speed)
-        if state.landed and (target[2] <= 0.05 or self.mode is Mode.AUTO_LAND):
+            target = (target[0], target[1], self._ramp(state, -speed * dt, math.inf))
+        if state.landed and (descending or self._target[2] <= state.p[2] + 0.05):
             self._hold.reset()
             return AttitudeThrust(0.0, 0.0, 0.0, IDLE_THRUST)
         return self._hold.update(
@@ -313,6 +356,13 @@ class Commander:
             v_ff,
             state.hover_scale,
         )
+
+    def _ramp(self, state: EstimatedState, dz: float, limit: float) -> float:
+        """Move the height setpoint by ``dz`` [m], at most RAMP_LEAD_M from the vehicle and not
+        past ``limit``: a position setpoint moving at the commanded rate, as PX4's."""
+        z = state.p[2]
+        self._ramp_z = min(limit, max(z - RAMP_LEAD_M, min(z + RAMP_LEAD_M, self._ramp_z + dz)))
+        return self._ramp_z
 
     @property
     def inner_command(self) -> AttitudeThrust:

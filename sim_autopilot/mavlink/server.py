@@ -1,11 +1,13 @@
 """The emulator's MAVLink protocol: what PX4 answers and streams, as MAVSDK and pymavlink expect.
 
-- HEARTBEAT at 1 Hz from system 1 / component 1, autopilot PX4 (12), type quadrotor (2),
-  base_mode with the custom-mode flag and the armed flag, PX4 ``custom_mode``.
+- HEARTBEAT at 1 Hz from the system id (default 1; PX4 instance N is N + 1) / component 1,
+  autopilot PX4 (12), type quadrotor (2), PX4's base_mode flags and ``custom_mode``. No extra
+  heartbeat on a change: the COMMAND_ACK comes first, the next 1 Hz heartbeat shows it (PX4).
 - COMMAND_LONG / COMMAND_INT: ARM_DISARM (400), DO_SET_MODE (176), NAV_TAKEOFF (22),
   NAV_LAND (21), REQUEST_MESSAGE (512), SET_MESSAGE_INTERVAL (511),
   REQUEST_AUTOPILOT_CAPABILITIES (520); anything else is UNSUPPORTED. Every command is
-  answered with COMMAND_ACK from 1/1 addressed to the sender; NaN params mean "unused".
+  answered with COMMAND_ACK addressed to the sender; NaN params mean "unused". NAV_TAKEOFF's
+  param 7 is an altitude AMSL (NaN: MIS_TAKEOFF_ALT), as on PX4.
   REQUEST_MESSAGE serves every streamed message plus AUTOPILOT_VERSION and GPS_GLOBAL_ORIGIN.
 - SET_ATTITUDE_TARGET per type_mask (quaternion NED->FRD, body yaw rate, thrust 0..1). A
   setpoint with a non-finite or out-of-range value, or one that ignores attitude, yaw rate and
@@ -25,6 +27,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -46,7 +49,6 @@ M = mavlink
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
 MODE_FLAG_CUSTOM = 1
-MODE_FLAG_ARMED = 128
 SENSORS = (
     M.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -115,6 +117,7 @@ class MavlinkServer:
         self.commander = commander
         self.steps_per_s = steps_per_s
         self.lockstep = lockstep
+        self.system_id = transport.system_id
         self.step = 0
         self.estimate: TruthState = vehicle.measured()
         self.periods: dict[int, int] = {
@@ -209,10 +212,14 @@ class MavlinkServer:
 
     def _heartbeat(self) -> mavlink.MAVLink_message:
         c = self.commander
-        base = MODE_FLAG_CUSTOM | (MODE_FLAG_ARMED if c.armed else 0)
         status = M.MAV_STATE_ACTIVE if c.armed else M.MAV_STATE_STANDBY
         return M.MAVLink_heartbeat_message(
-            MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, c.mode.custom_mode, status, 3
+            MAV_TYPE_QUADROTOR,
+            MAV_AUTOPILOT_PX4,
+            c.mode.base_mode(c.armed),
+            c.mode.custom_mode,
+            status,
+            3,
         )
 
     def _sys_status(self) -> mavlink.MAVLink_message:
@@ -295,7 +302,7 @@ class MavlinkServer:
             lat,
             lon,
             alt,
-            round(s.p_enu[2] * 1000),
+            round((s.p_enu[2] - self.commander.home[2]) * 1000),
             round(vn * 100),
             round(ve * 100),
             round(vd * 100),
@@ -339,14 +346,18 @@ class MavlinkServer:
         )
 
     def _home_position(self) -> mavlink.MAVLink_message:
-        lat, lon, alt = wire.local_to_global(0.0, 0.0, 0.0)
+        # home is where the vehicle armed (PX4), in AMSL and in the local frame (NED)
+        c = self.commander
+        lat, lon, alt = wire.local_to_global(*c.home)
+        x, y, z = frames.enu_to_ned(c.home)
+        q = frames.euler_to_q_ned_frd(0.0, 0.0, c.home_yaw)
         return M.MAVLink_home_position_message(
-            lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.time_usec
+            lat, lon, alt, x, y, z, list(q), 0.0, 0.0, 0.0, self.time_usec
         )
 
     def _gps_global_origin(self) -> mavlink.MAVLink_message:
-        # the origin of LOCAL_POSITION_NED, which is home here (MAVSDK asks for it by
-        # REQUEST_MESSAGE for telemetry.get_gps_global_origin)
+        # the origin of LOCAL_POSITION_NED (MAVSDK asks for it by REQUEST_MESSAGE for
+        # telemetry.get_gps_global_origin)
         lat, lon, alt = wire.local_to_global(0.0, 0.0, 0.0)
         return M.MAVLink_gps_global_origin_message(lat, lon, alt, self.time_usec)
 
@@ -385,7 +396,7 @@ class MavlinkServer:
         elif kind == "TIMESYNC":
             self._on_timesync(client, msg)
         elif kind == "PARAM_REQUEST_LIST":
-            if msg.target_system in (0, 1):
+            if msg.target_system in (0, self.system_id):
                 for index in range(len(self.params)):
                     self._send_param(index, client)
         elif kind == "PARAM_REQUEST_READ":
@@ -396,7 +407,7 @@ class MavlinkServer:
     def _on_set_attitude_target(
         self, client: Client, msg: mavlink.MAVLink_set_attitude_target_message
     ) -> None:
-        if msg.target_system not in (0, 1):
+        if msg.target_system not in (0, self.system_id):
             return
         if int(msg.type_mask) & _IGNORE_ALL == _IGNORE_ALL:
             self.rejected_setpoints += 1
@@ -420,7 +431,7 @@ class MavlinkServer:
         )
 
     def _on_command(self, client: Client, msg: mavlink.MAVLink_message) -> None:
-        if msg.target_system not in (0, 1) or msg.target_component not in (0, 1):
+        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, 1):
             return
         cmd = int(msg.command)
         # COMMAND_INT has param1..4 and x, y (int32, e.g. degE7), z (float) for params 5..7
@@ -448,8 +459,8 @@ class MavlinkServer:
                 self.statustext(Severity.ERROR, "Mode not supported by the emulator")
                 return Result.UNSUPPORTED
             return c.set_mode(t, mode, est)
-        if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            return c.takeoff(t, est, p[6])
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:  # param 7: AMSL [m]
+            return c.takeoff(t, est, wire.amsl_to_up(p[6]))
         if cmd == M.MAV_CMD_NAV_LAND:
             return c.land(est)
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
@@ -513,7 +524,7 @@ class MavlinkServer:
     def _make_params(self) -> list[Param]:
         c = self.commander
 
-        def set_autopilot(**kw: float) -> None:
+        def set_autopilot(**kw: Any) -> None:
             c.config = replace(c.config, **kw)
 
         return [
@@ -575,7 +586,7 @@ class MavlinkServer:
         return index if 0 <= index < len(self.params) and not name else None
 
     def _on_param_read(self, client: Client, msg: mavlink.MAVLink_message) -> None:
-        if msg.target_system not in (0, 1):
+        if msg.target_system not in (0, self.system_id):
             return
         name = _param_name(msg.param_id)
         index = self._find_param(name, int(msg.param_index) if not name else -1)
@@ -583,7 +594,7 @@ class MavlinkServer:
             self._send_param(index, client)
 
     def _on_param_set(self, client: Client, msg: mavlink.MAVLink_message) -> None:
-        if msg.target_system not in (0, 1):
+        if msg.target_system not in (0, self.system_id):
             return
         name = _param_name(msg.param_id)
         index = self._find_param(name, -1)

@@ -123,8 +123,8 @@ class TransportStats:
     by_reason: dict[str, int] = field(default_factory=dict)
 
 
-def _new_parser() -> mavlink.MAVLink:
-    parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+def _new_parser(system_id: int) -> mavlink.MAVLink:
+    parser = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=1)
     parser.robust_parsing = True
     return parser
 
@@ -148,7 +148,8 @@ class UdpTransport:
     """The emulator's socket. ``open()`` binds it; nothing happens in the constructor.
 
     ``faults`` (optional) injects link faults, ``signing`` (optional) signs what is sent and
-    checks what arrives.
+    checks what arrives; ``system_id`` is the MAVLink system everything is sent from (PX4
+    instance N is system N + 1).
     """
 
     def __init__(
@@ -156,15 +157,19 @@ class UdpTransport:
         url: str,
         faults: FaultInjector | None = None,
         signing: Signing | None = None,
+        system_id: int = 1,
     ) -> None:
+        if not 1 <= system_id <= 254:
+            raise EndpointError(f"system id {system_id}: allowed range is 1..254")
         self.scheme, self.host, self.port = parse_endpoint(url)
+        self.system_id = system_id
         self._sock: socket.socket | None = None
         self.clients: dict[Address, Client] = {}
         self.stats = TransportStats()
         self.faults = faults
         self.signing = signing
         self._fixed_peer: Address | None = None
-        self.encoder = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.encoder = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=1)
         if signing is not None:
             signing.attach(self.encoder)
         self._clock: Callable[[], float] = time.monotonic
@@ -209,7 +214,7 @@ class UdpTransport:
         if client is None:
             if len(self.clients) >= MAX_CLIENTS:
                 self._forget_silent_clients()
-            client = Client(address, _new_parser(), time.monotonic())
+            client = Client(address, _new_parser(self.system_id), time.monotonic())
             self.clients[address] = client
             log.info("client %s:%d connected", *address)
         return client
@@ -291,7 +296,7 @@ class UdpTransport:
             messages = client.parser.parse_buffer(data) or []
         except Exception as exc:  # robust parsing returns BAD_DATA; anything else lands here
             self.reject(client, f"parser error: {type(exc).__name__}")
-            client.parser = _new_parser()
+            client.parser = _new_parser(self.system_id)
             return
         if _drop_partial_frame(client.parser):
             self.reject(client, TRUNCATED)

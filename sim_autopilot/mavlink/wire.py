@@ -24,9 +24,11 @@ IGNORE_YAW_RATE = 4
 IGNORE_THRUST = 64
 IGNORE_ATTITUDE = 128
 
-HOME_LAT_DEG = 51.9899  # TU Delft, Cyberzoo
-HOME_LON_DEG = 4.3754
-HOME_ALT_M = 0.0
+# Origin of the local frame (GPS_GLOBAL_ORIGIN): PX4 SIH's default start point, SIH_LOC_LAT0,
+# SIH_LOC_LON0 and SIH_LOC_H0 (PX4_HOME_* unset), so that altitudes are AMSL as on PX4 SITL
+ORIGIN_LAT_DEG = 47.397742
+ORIGIN_LON_DEG = 8.545594
+ORIGIN_ALT_M = 489.4
 EARTH_RADIUS_M = 6_378_137.0
 
 
@@ -71,7 +73,21 @@ def setpoint_from_wire(msg: mavlink.MAVLink_set_attitude_target_message) -> Offb
 
 
 def local_to_global(x_e: float, y_n: float, z_u: float) -> tuple[int, int, int]:
-    """Flat-earth ENU offset from home to (lat e7, lon e7, alt mm AMSL)."""
-    lat = HOME_LAT_DEG + math.degrees(y_n / EARTH_RADIUS_M)
-    lon = HOME_LON_DEG + math.degrees(x_e / (EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))))
-    return round(lat * 1e7), round(lon * 1e7), round((HOME_ALT_M + z_u) * 1000)
+    """Flat-earth ENU offset from the origin to (lat e7, lon e7, alt mm AMSL)."""
+    lat = ORIGIN_LAT_DEG + math.degrees(y_n / EARTH_RADIUS_M)
+    lon = ORIGIN_LON_DEG + math.degrees(
+        x_e / (EARTH_RADIUS_M * math.cos(math.radians(ORIGIN_LAT_DEG)))
+    )
+    return round(lat * 1e7), round(lon * 1e7), round((ORIGIN_ALT_M + z_u) * 1000)
+
+
+def global_to_local(lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """Flat-earth (lat, lon) [deg] to the ENU offset (east, north) [m] from the origin."""
+    north = math.radians(lat_deg - ORIGIN_LAT_DEG) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - ORIGIN_LON_DEG) * EARTH_RADIUS_M
+    return east * math.cos(math.radians(ORIGIN_LAT_DEG)), north
+
+
+def amsl_to_up(alt_amsl_m: float) -> float:
+    """An altitude above mean sea level [m] as the height in the local frame (ENU up) [m]."""
+    return alt_amsl_m - ORIGIN_ALT_M

@@ -28,7 +28,7 @@ DEFAULT_BATTERY = (
 )
 DEFAULT_SENSORS = "position_noise = 0.002\nvelocity_noise = 0.003\nattitude_noise = 0.001\n"
 DEFAULT_AUTOPILOT = (
-    "offboard_loss_timeout = 1.0\noffboard_loss_hold_time = 2.0\ntakeoff_altitude = 1.0\n"
+    "offboard_loss_timeout = 1.0\ntakeoff_altitude = 2.5\n"
     "land_speed = 0.7\nmax_tilt = 0.87\n"
 )
 
@@ -166,7 +166,6 @@ def emulator_toml(d: Diagnosis, emulator: EmulatorConfig | None, wind_file: str)
             f"{k} = {_f(getattr(a, k))}\n"
             for k in (
                 "offboard_loss_timeout",
-                "offboard_loss_hold_time",
                 "takeoff_altitude",
                 "land_speed",
                 "max_tilt",
