@@ -77,7 +77,9 @@ def truth_from_vehicle(
         body=BodyTruth(b.mass, b.drag_kD, b.radius),
         battery=BatteryConfig(4, 5.0, 0.03, 1.0, 16.0, soc_initial, 0.05, 0.02),
         sensors=SensorsConfig(position_noise, velocity_noise, attitude_noise),
-        autopilot=AutopilotConfig(1.0, 2.0, 1.0, 0.7, 0.87),
+        autopilot=AutopilotConfig(
+            offboard_loss_timeout=1.0, takeoff_altitude=1.0, land_speed=0.7, max_tilt=0.87
+        ),
         wind=WindRef("none"),
     )
 
