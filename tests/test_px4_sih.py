@@ -151,26 +151,13 @@ def test_hover_with_weights_sets_sih_mass_and_drains_the_simulated_battery(
 def test_px4_failsafe_takes_over_when_the_companion_is_killed(
     px4: px4_sih.Px4Instance, tmp_path: Path
 ) -> None:
-    """SIGKILL the companion in OFFBOARD: PX4's own offboard-loss failsafe (COM_OF_LOSS_T,
-    then COM_OBL_RC_ACT with no RC) leaves OFFBOARD, and the vehicle does not fall."""
+    """SIGKILL the companion in OFFBOARD at 3 m: PX4's own offboard-loss failsafe (COM_OF_LOSS_T,
+    then COM_OBL_RC_ACT 0 with no RC: Position, which descends) takes over, and the vehicle
+    comes down at a landing speed, not a fall, and disarms."""
     record = tmp_path / "killed.mcap"
-    cmd = [
-        sys.executable,
-        "-m",
-        "companion",
-        "fly",
-        "--connect",
-        px4.url,
-        "--config",
-        str(PRIOR),
-        "--path",
-        "square",
-        "--no-zenoh",
-        "--no-progress",
-        "--record",
-        str(record),
-        "-v",
-    ]
+    cmd = [sys.executable, "-m", "companion", "fly", "--connect", px4.url, "--config", str(PRIOR)]
+    cmd += ["--path", "square", "--altitude", "3", "--no-zenoh", "--no-progress", "-v"]
+    cmd += ["--record", str(record)]
     stderr = (tmp_path / "companion.err").open("w")
     proc = subprocess.Popen(cmd, stderr=stderr, stdout=subprocess.DEVNULL, cwd=tmp_path)
     try:
@@ -185,16 +172,18 @@ def test_px4_failsafe_takes_over_when_the_companion_is_killed(
         if proc.poll() is None:
             proc.kill()
     link = MavlinkLink(px4.url, load_vehicle(PRIOR).thrust)
-    modes: list[tuple[float, str, float]] = []
+    seen: list[tuple[str, bool, float, float]] = []  # mode, armed, z [m], vz [m/s, up]
     with link:
         link.connect(timeout_s=10.0)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 8.0:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not (seen and not seen[-1][1]):
             link.poll(0.05)
             state = link.state
             if state is not None:
-                modes.append((time.monotonic() - t0, state.mode, float(state.p_enu[2])))
-    names = {m for _, m, _ in modes}
-    assert "OFFBOARD" not in {m for t, m, _ in modes if t > 3.0}, names
-    assert names & {"POSCTL", "AUTO_LOITER", "AUTO_LAND", "AUTO_RTL"}, names
-    assert min(z for _, _, z in modes) > 0.3  # held in the air (no fall) while we watched
+                seen.append((state.mode, state.armed, float(state.p_enu[2]), state.v_enu[2]))
+    armed_modes = {m for m, armed, _, _ in seen if armed}
+    assert armed_modes & {"POSCTL", "AUTO_LOITER", "AUTO_LAND", "AUTO_RTL"}, armed_modes
+    tail = [m for m, armed, _, _ in seen[len(seen) // 2 :] if armed]
+    assert "OFFBOARD" not in tail, "PX4 stayed in OFFBOARD without setpoints"
+    assert seen[-1][1] is False, "not disarmed within 30 s"
+    assert min(vz for _, _, _, vz in seen) > -1.5  # a controlled descent (MPC_LAND_SPEED 0.7)
