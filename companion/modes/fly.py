@@ -19,7 +19,7 @@ import dataclasses
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -37,6 +37,7 @@ from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import THESIS_OBSTACLE, Obstacle
 from companion.mpcc.controller import MpccController
 from companion.mpcc.solver import build
+from companion.path.metrics import lap_safety
 from companion.path.paths import NAMED_PATHS as PATHS
 from companion.path.paths import Path, Polyline, TrackingReference
 from companion.path.paths import named_path as make_path
@@ -61,7 +62,8 @@ __all__ = [
 @dataclass(frozen=True, slots=True)
 class FlyOptions:
     """What to fly. ``speed`` [m/s] is the PID's path speed; the MPCC tracks ``v_ref`` of its
-    configuration (2 m/s, thesis Table 3-1)."""
+    configuration ``mpcc`` (2 m/s, thesis Table 3-1; ``constraints`` and ``delta`` override
+    its constraint kind and delta)."""
 
     session: SessionOptions
     controller: str = "pid"
@@ -74,6 +76,7 @@ class FlyOptions:
     delta: float = 0.05
     obstacle: bool = True
     compile: bool = True
+    mpcc: MpccConfig = field(default_factory=MpccConfig)
 
 
 def contour_errors(path: Path, positions: np.ndarray, samples: int = 4000) -> np.ndarray:
@@ -119,7 +122,7 @@ def _mpcc_controller(options: FlyOptions, path: Path, model: NominalModel) -> Mp
     if not 0.0 < options.delta < 0.5:
         raise ValueError(f"delta = {options.delta!r}: allowed (0, 0.5)")
     config = dataclasses.replace(
-        MpccConfig(), constraint=CONSTRAINTS[options.constraints], delta=options.delta
+        options.mpcc, constraint=CONSTRAINTS[options.constraints], delta=options.delta
     )
     gp = GPMap.load(options.gp) if options.gp is not None else None
     ctrl = MpccController(
@@ -241,6 +244,7 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         "collisions": int(np.sum((clear[1:] < 0) & (clear[:-1] >= 0)) + (clear[0] < 0))
         if obstacles
         else 0,
+        **lap_safety(errors, clear),
         "sim_time_s": stats.sim_s,
         "wall_time_s": time.monotonic() - wall0,
         "loop_speedup": stats.speedup,

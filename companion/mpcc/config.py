@@ -132,6 +132,11 @@ class MpccConfig:
     ``deadline_s`` is the wall-time budget of one control step [s]. ``compensate_delay``
     predicts the state over the attitude transport delay with the inputs already sent before
     solving. ``gp_variance_noise`` adds the GP's likelihood noise to its variance.
+
+    Tightening beyond the GP (:mod:`companion.mpcc.tightening`): ``tighten_model_error`` adds
+    the prediction error measured in flight (prior ``model_error_floor + model_error_accel / 2
+    tau^2`` [m] at lead ``tau``, worth ``model_error_prior_weight`` samples) to the position
+    covariance; ``tighten_sampling`` adds the clearance between stage points to the radii.
     """
 
     horizon: int = bounded(2, 200, "", 20)
@@ -150,6 +155,11 @@ class MpccConfig:
     deadline_s: float = bounded(0.001, 10.0, "s", 0.040)
     compensate_delay: bool = True
     gp_variance_noise: bool = False
+    tighten_model_error: bool = True
+    model_error_accel: float = bounded(0.0, 50.0, "m/s^2", 0.5)
+    model_error_floor: float = bounded(0.0, 1.0, "m", 0.01)
+    model_error_prior_weight: float = bounded(0.0, 1e4, "", 20.0)
+    tighten_sampling: bool = True
     weights: MpccWeights = field(default_factory=MpccWeights)
     bounds: MpccBounds = field(default_factory=MpccBounds)
 

@@ -116,13 +116,14 @@ def ellipse_axes(sigma: ArrayLike, delta: float) -> tuple[FloatArray, FloatArray
     return axes, np.asarray(U, dtype=np.float64)
 
 
-def ellipsoid_matrix(sigma: ArrayLike, delta: float, b: float) -> tuple[FloatArray, FloatArray]:
-    """``M`` (..., 2, 2) of eq. 3-20 and ``min(alpha, beta)`` (...,) for clearance ``b`` [m].
+def ellipsoid_matrix(sigma: ArrayLike, delta: float, b: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """``M`` (..., 2, 2) of eq. 3-20 and ``min(alpha, beta)`` (...,) for clearance ``b`` [m]
+    (scalar or (...,)).
 
     ``alpha, beta = kappa sqrt(lambda_1,2) + b`` (the ellipse enlarged by the radii).
     """
     axes, U = ellipse_axes(sigma, delta)
-    ab = axes + b
+    ab = axes + np.asarray(b, dtype=np.float64)[..., None]
     inv = 1.0 / ab**2
     M: FloatArray = np.einsum("...ik,...k,...jk->...ij", U, inv, U)
     return M, np.asarray(np.min(ab, axis=-1), dtype=np.float64)
@@ -200,13 +201,16 @@ def obstacle_params(
     tangents: ArrayLike | None = None,
     sides: Sequence[float] | None = None,
     bias: float = 0.0,
+    extra_clearance: ArrayLike = 0.0,
 ) -> FloatArray:
     """Solver parameters (N, max_obstacles * N_OBST_PARAMS) for N predicted positions.
 
     ``p_pred`` (N, 2+) the linearisation points (the previous plan, shifted), ``sigma``
     (N, 2, 2) their position covariances [m^2], ``kind`` ``"gaussian"`` or ``"ellipsoidal"``.
     With ``tangents`` (N, 2+), ``sides`` (one per obstacle) and ``bias > 0`` the Gaussian
-    normals are :func:`biased_normals`.
+    normals are :func:`biased_normals`. ``extra_clearance`` (scalar or (N,)) [m] is added to
+    ``b = r_quad + r_obst`` at each point (the sampling margin of
+    :func:`companion.mpcc.tightening.sampling_margin`).
     """
     if kind not in ("gaussian", "ellipsoidal"):
         raise ValueError(f"kind = {kind!r}: allowed values are ['gaussian', 'ellipsoidal']")
@@ -217,11 +221,14 @@ def obstacle_params(
     P = np.atleast_2d(np.asarray(p_pred, dtype=np.float64))[:, :2]
     S = np.asarray(sigma, dtype=np.float64).reshape(P.shape[0], 2, 2)
     n = P.shape[0]
+    extra = np.broadcast_to(np.asarray(extra_clearance, dtype=np.float64), (n,))
+    if not np.all(np.isfinite(extra) & (extra >= 0)):
+        raise ValueError("extra_clearance: must be finite and >= 0 m")
     blocks: list[FloatArray] = []
     for ob in obstacles:
         out = np.zeros((n, N_OBST_PARAMS))
         out[:, 0], out[:, 1] = ob.x, ob.y
-        b = r_quad + ob.radius
+        b = r_quad + ob.radius + extra
         if kind == "gaussian":
             a = halfspace_normals(P, ob.centre)
             r_eff = b + chance_margin(a, S, delta)

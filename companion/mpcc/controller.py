@@ -61,6 +61,7 @@ from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import Obstacle, obstacle_params
 from companion.mpcc.ocp import IS, NUA, NXA, MpccOcp, OcpStructure, gp_params
 from companion.mpcc.solver import SolveResult, SqpOptions, SqpSolver, shift_multipliers, shift_plan
+from companion.mpcc.tightening import ModelError, ModelErrorPrior, sampling_margin
 from companion.mpcc.uncertainty import CovariancePropagator, position_covariance
 from companion.path.paths import Path
 from companion.state import VehicleState
@@ -184,8 +185,10 @@ class PredictionTracker:
     ``j = 1..N`` (cubic Hermite interpolation of the predicted positions and velocities,
     including the delay-compensation segment). When a state with time ``t + j dt``
     (within ``dt/4``) arrives, ``|p_measured - p_predicted|`` [m, 3-D] is added to horizon
-    step ``j``'s tally. The thesis' "goodness of fit" (Table 3-2) is read as this RMSE;
-    ``rmse(1)`` is the one-step figure, ``rmse(N)`` the full-horizon (1 s) one.
+    step ``j``'s tally (and the outer product of its horizontal part to ``outer_xy``, the
+    model error the obstacle constraints are tightened by, :mod:`companion.mpcc.tightening`).
+    The thesis' "goodness of fit" (Table 3-2) is read as this RMSE; ``rmse(1)`` is the
+    one-step figure, ``rmse(N)`` the full-horizon (1 s) one.
     """
 
     def __init__(self, horizon: int, dt: float) -> None:
@@ -193,12 +196,14 @@ class PredictionTracker:
         self.dt = dt
         self._pending: deque[tuple[float, FloatArray]] = deque(maxlen=horizon + 2)
         self.sum_sq = np.zeros(horizon)
+        self.outer_xy = np.zeros((horizon, 2, 2))
         self.count = np.zeros(horizon, dtype=np.int64)
 
     def reset(self) -> None:
         """Forget pending predictions and the tallies."""
         self._pending.clear()
         self.sum_sq[:] = 0.0
+        self.outer_xy[:] = 0.0
         self.count[:] = 0
 
     def add(
@@ -227,6 +232,7 @@ class PredictionTracker:
             if 1 <= j <= self.horizon and abs(t - (t0 + j * self.dt)) < self.dt / 4:
                 e = p - pred[j - 1]
                 self.sum_sq[j - 1] += float(e @ e)
+                self.outer_xy[j - 1] += np.outer(e[:2], e[:2])
                 self.count[j - 1] += 1
 
     def rmse(self, horizon_step: int | None = None) -> float:
@@ -290,7 +296,14 @@ class MpccController:
         self.gp: GPMap | None = None
         self.set_gp(gp)
         self.stats = MpccStats()
-        self.predictions = PredictionTracker(self.N, self.dt)
+        # lead times up to the last plan point (t + delay + N dt) for the model error
+        self.predictions = PredictionTracker(self.N + int(self.delay / self.dt), self.dt)
+        self._model_error = ModelError(
+            self.dt,
+            ModelErrorPrior(
+                cfg.model_error_accel, cfg.model_error_floor, cfg.model_error_prior_weight
+            ),
+        )
         self.plan: Plan | None = None
         self._w: FloatArray | None = None
         self._lam: FloatArray | None = None
@@ -538,6 +551,23 @@ class MpccController:
             out.append(self._side.get(key, 1.0))
         return out
 
+    def _model_error_cov(self) -> FloatArray:
+        """Model-error covariance (N+1, 2, 2) [m^2] at the plan points' lead times
+        ``delay + k dt`` (zero with ``tighten_model_error`` off)."""
+        if not self.config.tighten_model_error:
+            return np.zeros((self.N + 1, 2, 2))
+        tr = self.predictions
+        lead = self.delay + self.dt * np.arange(self.N + 1)
+        return self._model_error.covariance(tr.outer_xy, tr.count, lead)
+
+    def _sampling_margin(self, X: FloatArray) -> FloatArray | float:
+        """Clearance between stage points (N,) [m] for stages 1..N (0 when switched off)."""
+        if not self.config.tighten_sampling or not self.obstacles:
+            return 0.0
+        b = self.config.r_quad + min(ob.radius for ob in self.obstacles)
+        a_max = self.model.g * math.tan(self.limits.tilt_max)
+        return sampling_margin(X[:, 0:2], b, a_max, self.dt)[1:]
+
     def _cold_start(self, x: FloatArray, s0: float) -> tuple[FloatArray, FloatArray]:
         X = np.zeros((self.N + 1, NXA))
         X[:, :9] = x
@@ -602,6 +632,7 @@ class MpccController:
             cov = position_covariance(sig)
         else:
             cov = np.zeros((self.N + 1, 2, 2))
+        cov = cov + self._model_error_cov()
         self._last_cov = cov
         ps = np.zeros((ocp.n_stage, self.N))
         ps[0] = self._v_ref(X[:-1, IS])
@@ -617,6 +648,7 @@ class MpccController:
             tangents=tangents,
             sides=self._sides(X, tangents),
             bias=self.config.deadlock_bias,
+            extra_clearance=self._sampling_margin(X),
         ).T
         lbw, ubw = self._bounds(x0, s0)
         w = np.clip(ocp.pack(X, U), lbw, ubw)  # the warm start inside its bounds
