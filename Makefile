@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# CPU build of torch from local disk first: a plain "torch" pulls a multi-GB CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[gp,sysid,dev]'
+	$(BIN)/pip install --quiet -e '.[gp,sysid,dev,campaign]'
 	touch $(STAMP)
 
 venv: $(STAMP)

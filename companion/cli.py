@@ -8,6 +8,9 @@
     companion train --data LOGS... --kernel se|matern15 [--exact] --model gp.npz
                     [--truth-wind W.toml] [--out DIR] --json OUT
     companion reproduce table-1-1|table-1-3|table-2-1|table-2-2|table-2-3|table-3-2|all
+    companion campaign --laps N --wind W.toml [--gp gp.npz] [--constraints chance|ellipsoid]
+                       [--delta D] [--vehicle V.toml] [--workers K] [--ray-address ADDR]
+                       [--seed S] --json OUT
 
 Without ``--connect`` the companion starts the bundled emulator in lockstep on a free port and
 stops it at the end; with ``--connect udpout://HOST:PORT`` (or ``udpin://HOST:PORT``) it flies
@@ -32,6 +35,7 @@ from companion.embedded import CONFIG_DIR
 from companion.explore.active import ENVIRONMENT
 from companion.flight.loop import FlightError
 from companion.link.mavlink_link import LinkError, SigningKeyError
+from companion.modes import campaign as campaign_mode
 from companion.modes.demo import DemoError, DemoOptions, run_demo
 from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
 from companion.modes.fly import PATHS, FlyOptions, run_fly
@@ -156,6 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-progress", action="store_true")
     demo.add_argument("--json", type=Path, default=None, metavar="OUT")
     demo.add_argument("-v", "--verbose", action="store_true")
+    campaign = sub.add_parser("campaign", help="seeded GP-MPCC laps in parallel on Ray")
+    campaign_mode.add_arguments(campaign)
     rep = sub.add_parser("reproduce", help="regenerate the thesis' tables")
     rep.add_argument("table", choices=TABLES)
     rep.add_argument("--out", type=Path, default=None)
@@ -394,6 +400,7 @@ MODES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "sysid": _sysid,
     "explore": _explore,
     "train": _train,
+    "campaign": lambda args: campaign_mode.run_campaign(campaign_mode.options_from_args(args)),
 }
 
 

@@ -256,3 +256,11 @@ def test_evaluate_matches_separate_calls(path: Path) -> None:
         np.testing.assert_array_equal(p, path.position(s))
         np.testing.assert_array_equal(t, path.tangent(s))
         np.testing.assert_array_equal(k, path.curvature(s))
+
+
+@pytest.mark.parametrize("name", SMOOTH)
+def test_spline_inverse_of_the_arc_length_is_exact(name: str) -> None:
+    """``t(s)`` without a Newton step: the arc length of ``t(s)`` is ``s`` to 1e-9 m."""
+    path = PATHS[name]
+    s = np.linspace(0.0, path.length, 20001)
+    assert np.max(np.abs(path.arc_length(path.parameter(s)) - s)) < 1e-9

@@ -1,0 +1,99 @@
+"""``companion campaign``: seeds, aggregates, options, and results independent of the workers."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.cli import main
+from companion.embedded import CONFIG_DIR
+from companion.modes.campaign import (
+    PER_LAP_KEYS,
+    CampaignError,
+    CampaignOptions,
+    lap_seeds,
+    summarise,
+)
+from tests.paths import VEHICLE
+
+WIND = CONFIG_DIR / "wind" / "fan_x.toml"
+
+
+def test_lap_seeds_depend_on_the_seed_only() -> None:
+    a = lap_seeds(7, 50)
+    assert a == lap_seeds(7, 50)
+    assert a[:10] == lap_seeds(7, 10)  # a longer campaign extends a shorter one
+    assert len(set(a)) == 50
+    assert a != lap_seeds(8, 50)
+    with pytest.raises(CampaignError, match="--seed"):
+        lap_seeds(-1, 3)
+
+
+def _lap(entries: int, near: int, clear: float, contour: float, away: float) -> dict[str, Any]:
+    return {
+        "entry_steps": entries,
+        "steps_near": near,
+        "min_clearance_m": clear,
+        "contour_rmse_m": contour,
+        "contour_rmse_away_m": away,
+        "prediction_rmse_m": 2 * contour,
+        "lap_time_s": 15.0,
+    }
+
+
+def test_summarise_counts_entries_and_rates() -> None:
+    laps = [
+        _lap(0, 100, 0.02, 0.2, 0.1),
+        _lap(3, 100, -0.01, 0.3, 0.2),
+        _lap(0, 200, 0.05, 0.4, math.nan),
+    ]
+    out = summarise(laps, wall_s=30.0, workers=2)
+    assert out["laps"] == 3 and out["laps_with_entry"] == 1
+    assert out["entry_steps"] == 3 and out["steps_near"] == 400
+    assert out["per_step_violation_rate"] == pytest.approx(3 / 400)
+    assert out["min_clearance_m"] == pytest.approx(-0.01)
+    assert out["contour_rmse_m"]["median"] == pytest.approx(0.3)
+    assert out["contour_rmse_away_m"]["median"] == pytest.approx(0.15)  # NaN left out
+    assert out["prediction_rmse_m"]["median"] == pytest.approx(0.6)
+    assert out["laps_per_min"] == pytest.approx(6.0) and out["workers"] == 2
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("laps", 0, "--laps"),
+        ("workers", 0, "--workers"),
+        ("delta", 0.5, "--delta"),
+        ("constraints", "box", "--constraints"),
+        ("gp", Path("/nonexistent/gp.npz"), "--gp"),
+    ],
+)
+def test_options_out_of_range_name_the_flag(field: str, value: Any, match: str) -> None:
+    kw: dict[str, Any] = {"laps": 2, "wind": WIND, "vehicle": VEHICLE, field: value}
+    with pytest.raises(CampaignError, match=match):
+        CampaignOptions(**kw)
+
+
+def test_cli_refuses_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["campaign", "--laps", "0", "--wind", str(WIND), "--json", str(tmp_path / "o.json")]
+    assert main(argv) == 2
+    assert "--laps 0: allowed 1..100000" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_results_depend_on_the_seed_not_on_the_workers(tmp_path: Path) -> None:
+    per_lap = {}
+    for workers in (2, 1):
+        out = tmp_path / f"w{workers}.json"
+        argv = ["campaign", "--laps", "3", "--wind", str(WIND), "--workers", str(workers)]
+        assert main([*argv, "--seed", "5", "--no-progress", "--json", str(out)]) == 0
+        res = json.loads(out.read_text())
+        assert res["laps"] == 3 and res["workers"] == workers
+        assert res["laps_with_entry"] == 0
+        per_lap[workers] = [{k: lap[k] for k in PER_LAP_KEYS} for lap in res["per_lap"]]
+    assert per_lap[1] == per_lap[2]
+    assert len({lap["seed"] for lap in per_lap[1]}) == 3
