@@ -26,6 +26,7 @@ def _die_with_parent() -> None:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_EMULATOR = CONFIG_DIR / "emulator" / "default.toml"
 
@@ -67,9 +68,7 @@ class EmulatorProcess:
             cmd += ["--record", str(self.record)]
         cmd += self.extra_args
         log.info("starting emulator: %s", " ".join(cmd))
-        proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, text=True, preexec_fn=_die_with_parent
-        )
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
         self._proc = proc
         assert proc.stdout is not None
         sel = selectors.DefaultSelector()

@@ -37,7 +37,7 @@ SUMMARY_KEYS = (
     "train_time_s",
     "predict_time_s",
     "mse",
-    "truth_within_2sigma",
+    "coverage_2sigma",
     "lengthscales",
     "outputscale",
     "history",
@@ -188,7 +188,7 @@ def test_train_cli_writes_json(flight: tuple[Path, dict[str, Any]], tmp_path: Pa
     assert r["kernel"] == "matern15" and r["samples"] > 50
     for key in ("mse", "mean_unc_2sigma", "max_unc_2sigma", "train_time_s", "predict_time_s"):
         assert r[key] >= 0.0
-    assert set(r["truth_within_2sigma"]) == {"d_vx", "d_vy", "both"}
+    assert set(r["coverage_2sigma"]) == {"d_vx", "d_vy", "both"}
     assert GPMap.load(tmp_path / "m.npz").kernel == "matern15"
 
 
@@ -262,7 +262,7 @@ def test_map_metrics_known_answer() -> None:
     assert m["mse_d_vx"] == pytest.approx((0.01 + 0.09 + 0.01) / 4)
     assert m["mse_d_vy"] == pytest.approx((0.01 + 0.01 + 0.25) / 4)
     assert m["mse"] == pytest.approx((m["mse_d_vx"] + m["mse_d_vy"]) / 2)
-    assert m["truth_within_2sigma"] == {"d_vx": 1.0, "d_vy": 0.75, "both": 0.75}
+    assert m["coverage_2sigma"] == {"d_vx": 1.0, "d_vy": 0.75, "both": 0.75}
     assert "mse" not in tr.map_metrics(mean, var)
 
 

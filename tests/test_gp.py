@@ -325,21 +325,28 @@ def test_training_restores_torch_globals() -> None:
 
 
 @pytest.mark.parametrize(
-    ("n", "iterations", "batch_size", "expected"),
+    ("n", "iterations", "batch_size", "max_steps", "expected"),
     [
-        (1200, None, None, 40),
-        (300, None, None, 10),
-        (50, None, None, 10),
-        (1200, 2, None, 20),
-        (1200, None, 64, 64),
-        (20, None, 64, 20),
+        (1200, None, None, None, 40),  # the thesis' rule alone
+        (300, None, None, None, 10),
+        (1200, 2, None, None, 20),
+        (1200, None, None, 300, 80),  # 20 epochs x 15 minibatches = 300 steps
+        (300, 2, None, 300, 20),  # an active-learning map: the rule already gives 300 steps
+        (300, None, None, 300, 20),
+        (50, None, None, 300, 10),
+        (1200, None, 64, 300, 64),  # an explicit size wins
+        (20, None, 64, 300, 20),
     ],
 )
 def test_batch_size_rule(
-    n: int, iterations: int | None, batch_size: int | None, expected: int
+    n: int, iterations: int | None, batch_size: int | None, max_steps: int | None, expected: int
 ) -> None:
-    cfg = SVGPConfig(iterations=iterations, batch_size=batch_size)
+    cfg = SVGPConfig(iterations=iterations, batch_size=batch_size, max_steps=max_steps)
     assert cfg.resolved_batch_size(n) == expected
+    if batch_size is None and max_steps is not None:
+        assert math.ceil(n / expected) * cfg.epochs <= max_steps or expected == 10 * (
+            iterations or max(1, round(n / 300))
+        )
 
 
 def test_bad_training_input_is_refused() -> None:

@@ -13,8 +13,11 @@ whitened SVGP predicts with (``companion.gp.export`` writes them from a trained 
 and predicts, with ``L = chol(K_zz + jitter I)`` (computed here in float64)::
 
     mean(x) = k(x, Z) L^-T m + c
-    var(x)  = k(x, x) + jitter - k(x, Z) L^-T (I - S) L^-1 k(Z, x)     (latent f)
+    var(x)  = q (k(x, x) + jitter - k(x, Z) L^-T (I - S) L^-1 k(Z, x))     (latent f)
             (+ sigma_n^2 with ``include_noise``: the variance of a new measurement)
+
+``q`` (``variance_scale``, per output, 1 for a map straight from GPyTorch) is the calibration
+of the latent variance fitted on held-out samples (:mod:`companion.gp.calibration`).
 
 The ``+ jitter`` on ``k(x, x)`` is what GPyTorch itself returns (its ``VariationalStrategy``
 adds the jitter to the test covariance too); keeping it makes the export agree with GPyTorch to
@@ -27,19 +30,23 @@ number of inducing points and kernel. Parameter layout (:func:`param_layout`), m
 first so that ``p[:n_mean]`` is all the mean and its Jacobian need::
 
     for each output o in (0, 1):   l_x, l_y, s^2, c, Z (2n: x_1, y_1, x_2, ...), alpha (n)
-    for each output o in (0, 1):   jitter, sigma_n^2, A (n^2, column-major)
+    for each output o in (0, 1):   jitter', sigma_n^2, A' (n^2, column-major)
 
-with ``alpha = L^-T m`` and ``A = L^-T (S - I) L^-1`` (symmetric), precomputed in float64.
+with ``alpha = L^-T m`` and ``A = L^-T (S - I) L^-1`` (symmetric), precomputed in float64; the
+calibration is folded into the variance block (``jitter' = (q - 1) s^2 + q jitter``,
+``A' = q A``), so the same functions give ``q`` times the latent variance.
 
 File format (:meth:`GPMap.save`): one ``.npz`` (no pickles) with the arrays batched over the
 two outputs (``Z`` (2, n, 2), ``m`` (2, n), ``L_S`` (2, n, n), ``lengthscale`` (2, 2),
-``outputscale`` (2,), ``noise`` (2,), ``mean_constant`` (2,)) and a JSON header stored as UTF-8
+``outputscale`` (2,), ``noise`` (2,), ``mean_constant`` (2,), optional ``variance_scale``
+(2,), ones when absent) and a JSON header stored as UTF-8
 bytes under ``header``: format name and version, kernel, jitter, units, the hyperparameters
 again for people reading it, and free-form training metadata.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -111,6 +118,7 @@ class GPMap:
     mean_constant: FloatArray
     jitter: float
     meta: Mapping[str, Any] = field(default_factory=dict)
+    variance_scale: FloatArray = field(default_factory=lambda: np.ones(2))
     # derived (float64): alpha = L^-T m (2, n); A = L^-T (S - I) L^-1 (2, n, n)
     alpha: FloatArray = field(init=False, repr=False)
     A: FloatArray = field(init=False, repr=False)
@@ -129,6 +137,7 @@ class GPMap:
         mean_constant: ArrayLike,
         jitter: float,
         meta: Mapping[str, Any] | None = None,
+        variance_scale: ArrayLike | None = None,
     ) -> GPMap:
         """Validate the arrays (shapes as in the module docstring) and build the map."""
         if kernel not in KERNELS:
@@ -141,6 +150,7 @@ class GPMap:
             "outputscale": outputscale,
             "noise": noise,
             "mean_constant": mean_constant,
+            "variance_scale": np.ones(2) if variance_scale is None else variance_scale,
         }
         a = {k: np.array(v, dtype=np.float64) for k, v in arr.items()}
         if a["Z"].ndim != 3 or a["Z"].shape[0] != 2 or a["Z"].shape[2] != 2:
@@ -153,6 +163,7 @@ class GPMap:
             "outputscale": (2,),
             "noise": (2,),
             "mean_constant": (2,),
+            "variance_scale": (2,),
         }
         for k, shape in expected.items():
             if a[k].shape != shape:
@@ -160,7 +171,7 @@ class GPMap:
         for k, v in a.items():
             if not np.all(np.isfinite(v)):
                 raise GPMapError(f"{k}: non-finite values")
-        for k in ("lengthscale", "outputscale"):
+        for k in ("lengthscale", "outputscale", "variance_scale"):
             if np.any(a[k] <= 0):
                 raise GPMapError(f"{k} = {a[k].tolist()}: must be > 0")
         if np.any(a["noise"] < 0):
@@ -181,6 +192,7 @@ class GPMap:
             mean_constant=a["mean_constant"],
             jitter=float(jitter),
             meta=dict(meta or {}),
+            variance_scale=a["variance_scale"],
         )
         return gp
 
@@ -207,6 +219,14 @@ class GPMap:
         A.setflags(write=False)
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "A", A)
+
+    def with_variance_scale(self, scale: ArrayLike) -> GPMap:
+        """The same map with the latent variance scaled by ``scale`` (2,) per output."""
+        q = np.array(scale, dtype=np.float64)
+        if q.shape != (2,) or not np.all(np.isfinite(q) & (q > 0)):
+            raise GPMapError(f"variance_scale = {q.tolist()}: two finite values > 0")
+        q.setflags(write=False)
+        return dataclasses.replace(self, variance_scale=q)
 
     # -- properties -------------------------------------------------------------------------
 
@@ -239,7 +259,7 @@ class GPMap:
                 Kxz = self._k(o, X[rows], self.Z[o])
                 mean[rows, o] = Kxz @ self.alpha[o] + self.mean_constant[o]
                 quad = np.einsum("ij,ij->i", Kxz @ self.A[o], Kxz)
-                v = self.outputscale[o] + self.jitter + quad
+                v = self.variance_scale[o] * (self.outputscale[o] + self.jitter + quad)
                 if include_noise:
                     v = v + self.noise[o]
                 var[rows, o] = np.maximum(v, MIN_VARIANCE)
@@ -280,8 +300,14 @@ class GPMap:
         ]
         if not variance:
             return np.concatenate(mean_blocks)
+        q = self.variance_scale
         var_blocks = [
-            np.concatenate([[self.jitter, self.noise[o]], self.A[o].reshape(-1, order="F")])
+            np.concatenate(
+                [
+                    [(q[o] - 1.0) * self.outputscale[o] + q[o] * self.jitter, self.noise[o]],
+                    q[o] * self.A[o].reshape(-1, order="F"),
+                ]
+            )
             for o in range(2)
         ]
         return np.concatenate(mean_blocks + var_blocks)
@@ -310,6 +336,7 @@ class GPMap:
             "outputscale": self.outputscale.tolist(),
             "noise": self.noise.tolist(),
             "mean_constant": self.mean_constant.tolist(),
+            "variance_scale": self.variance_scale.tolist(),
             "meta": dict(self.meta),
         }
 
@@ -330,6 +357,7 @@ class GPMap:
                 outputscale=self.outputscale,
                 noise=self.noise,
                 mean_constant=self.mean_constant,
+                variance_scale=self.variance_scale,
             )
         return p
 
@@ -362,6 +390,7 @@ class GPMap:
                 kernel=str(header.get("kernel")),
                 jitter=float(header["jitter"]),
                 meta=header.get("meta") or {},
+                variance_scale=arrays.get("variance_scale"),
                 **{k: arrays[k] for k in need},
             )
         except (GPMapError, KeyError, TypeError, ValueError) as exc:

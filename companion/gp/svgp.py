@@ -23,6 +23,10 @@ read as 10 times the number of exploration (active-learning) iterations that pro
 data. When that count is not given it is estimated as ``round(n / 300)`` (at least 1): the
 thesis collected about 300 samples per iteration (1196 in 4), so the rule keeps about 30
 minibatches per epoch, i.e. about 600 Adam steps in 20 epochs, whatever the data size.
+The minibatch is enlarged where the rule would make more than ``max_steps`` (300) Adam steps
+in all (``ceil(epochs N / max_steps)``): the structured and lemniscate baselines fly one
+"iteration" of 400-600 samples, which the rule cut into 40-60 minibatches (1000 steps, 4-6 s);
+300 steps is what the rule gives an active-learning map of 300 samples in 2 iterations.
 Adam ``lr = 0.05``. Hyperparameters start from the data: length scales ``3 m`` (the thesis
 learnt 2.4-4.7 m), output scale ``var(y)``, noise ``0.1 var(y)``, mean ``mean(y)``.
 
@@ -73,8 +77,10 @@ class SVGPConfig:
     """Sparse variational GP training settings (defaults: thesis section 2-3).
 
     ``batch_size`` None means ``10 * iterations`` (``iterations`` None: estimated from the
-    data size, module docstring). ``jitter`` is the diagonal added to ``K_zz`` (gpytorch's
-    float32 default, also used in float64: robust when inducing points crowd); it is exported.
+    data size, module docstring), enlarged to keep at most ``max_steps`` Adam steps (None: no
+    bound). ``fixed_noise`` (2,) [(m/s^2)^2]: the likelihood noise, not learnt (None: learnt).
+    ``jitter`` is the diagonal added to ``K_zz`` (gpytorch's float32 default, also used in
+    float64: robust when inducing points crowd); it is exported.
     """
 
     n_inducing: int = 30
@@ -90,10 +96,19 @@ class SVGPConfig:
     learn_inducing_locations: bool = True
     dtype: DType = "float64"
     num_threads: int = 1
+    fixed_noise: tuple[float, float] | None = None
+    max_steps: int | None = 300
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
             raise GPTrainingError(f"kernel = {self.kernel!r}: allowed values are {list(KERNELS)}")
+        if self.fixed_noise is not None and not (
+            len(self.fixed_noise) == N_OUT
+            and all(math.isfinite(v) and v > 0 for v in self.fixed_noise)
+        ):
+            raise GPTrainingError(
+                f"fixed_noise = {self.fixed_noise!r}: two positive variances [(m/s^2)^2] or None"
+            )
         if self.inducing_init not in ("kmeans", "subset"):
             raise GPTrainingError(
                 f"inducing_init = {self.inducing_init!r}: allowed values are ['kmeans', 'subset']"
@@ -105,7 +120,7 @@ class SVGPConfig:
         for name in ("n_inducing", "epochs", "num_threads"):
             if getattr(self, name) < 1:
                 raise GPTrainingError(f"{name} = {getattr(self, name)!r}: must be >= 1")
-        for name in ("batch_size", "iterations"):
+        for name in ("batch_size", "iterations", "max_steps"):
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise GPTrainingError(f"{name} = {v!r}: must be >= 1 or None")
@@ -119,7 +134,10 @@ class SVGPConfig:
         if self.batch_size is not None:
             return min(self.batch_size, n_samples)
         it = self.iterations or max(1, round(n_samples / SAMPLES_PER_ITERATION))
-        return min(10 * it, n_samples)
+        batch = 10 * it
+        if self.max_steps is not None:
+            batch = max(batch, math.ceil(self.epochs * n_samples / self.max_steps))
+        return min(batch, n_samples)
 
 
 @dataclass(frozen=True, slots=True)
@@ -335,7 +353,11 @@ def train_svgp(
         likelihood = likelihood.to(dtype)
         model.train()
         likelihood.train()
-        params = list(model.parameters()) + list(likelihood.parameters())
+        params = list(model.parameters())
+        if cfg.fixed_noise is None:
+            params += list(likelihood.parameters())
+        else:  # the noise measured from the data, not learnt (it would absorb the misfit)
+            likelihood.noise = torch.as_tensor(cfg.fixed_noise, dtype=dtype).reshape(N_OUT, 1)
         optimiser = torch.optim.Adam(params, lr=cfg.lr)
         elbo = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=n)
         steps = 0

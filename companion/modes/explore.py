@@ -443,7 +443,7 @@ def explore(opts: ExploreOptions) -> ExploreRun:
             }
             if "mse" in m:
                 entry["mse"] = m["mse"]
-                entry["truth_within_2sigma"] = m["truth_within_2sigma"]["both"]
+                entry["coverage_2sigma"] = m["coverage_2sigma"]["both"]
             history.append(entry)
             return f, s
 
@@ -517,6 +517,7 @@ def explore(opts: ExploreOptions) -> ExploreRun:
         "train_time_total_s": train_total,
         "train_steps": fitted.report.steps,
         "batch_size": fitted.report.batch_size,
+        "calibration": fitted.calibration_summary(),
         "predict_time_s": tr.prediction_time_s(gp, grid.points),
         **metrics,
         **tr.hyperparameters(gp),

@@ -190,7 +190,7 @@ def _row_2_1(run: ExploreRun) -> dict[str, Any]:
         "mean_unc_2sigma": s["mean_unc_2sigma"],
         "max_unc_2sigma": s["max_unc_2sigma"],
         "iterations": s["iterations"],
-        "truth_within_2sigma": s["truth_within_2sigma"]["both"],
+        "coverage_2sigma": s["coverage_2sigma"]["both"],
     }
 
 
@@ -208,7 +208,7 @@ def _row_2_3(run: ExploreRun) -> dict[str, Any]:
         "predict_time_s": s["predict_time_s"],
         "lengthscales": s["lengthscales"],
         "outputscale": s["outputscale"],
-        "truth_within_2sigma": s["truth_within_2sigma"]["both"],
+        "coverage_2sigma": s["coverage_2sigma"]["both"],
     }
 
 
@@ -332,7 +332,7 @@ def markdown(result: dict[str, Any]) -> str:
         ("mse", "MSE [(m/s^2)^2]"),
         ("mean_unc_2sigma", "mean 2 sigma [m/s^2]"),
         ("max_unc_2sigma", "max 2 sigma [m/s^2]"),
-        ("truth_within_2sigma", "truth within 2 sigma (both outputs)"),
+        ("coverage_2sigma", "truth within 2 sigma (both outputs)"),
     ):
         vals: list[Any] = []
         for s in strategies:
@@ -371,7 +371,7 @@ def markdown(result: dict[str, Any]) -> str:
         ("max_unc_2sigma", "max 2 sigma [m/s^2]"),
         ("train_time_s", "training time [s]"),
         ("predict_time_s", "prediction time, whole grid [s]"),
-        ("truth_within_2sigma", "truth within 2 sigma (both outputs)"),
+        ("coverage_2sigma", "truth within 2 sigma (both outputs)"),
     ):
         vals23 = [
             t23["fan_x"].get(key),

@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from companion.config import VehicleParams
 from companion.explore.active import ENVIRONMENT, Bounds, candidate_grid
+from companion.gp.calibration import Calibration, cross_validate, difference_noise
 from companion.gp.disturbance import DisturbanceError, DisturbanceSamples, disturbance_samples
 from companion.gp.model import OUTPUTS, GPMap, Kernel
 from companion.model.quadrotor import NominalModel
@@ -155,7 +156,7 @@ def map_metrics(
     out["mse"] = float(np.mean(err**2))
     for o, name in enumerate(OUTPUTS):
         out[f"mse_{name}"] = float(np.mean(err[:, o] ** 2))
-    out["truth_within_2sigma"] = {
+    out["coverage_2sigma"] = {
         **{name: float(within[:, o].mean()) for o, name in enumerate(OUTPUTS)},
         "both": float(within.all(axis=1).mean()),
     }
@@ -282,6 +283,23 @@ class FittedMap:
     gp: GPMap
     report: TrainReport
     trained: TrainedSVGP
+    calibration: Calibration | None = None
+    calibration_time_s: float = 0.0
+
+    def calibration_summary(self) -> dict[str, Any]:
+        """The noise and the held-out calibration as JSON-ready values."""
+        c = self.calibration
+        if c is None:
+            return {"calibrated": False}
+        return {
+            "calibrated": True,
+            "noise": dict(zip(OUTPUTS, c.noise.tolist(), strict=True)),
+            "variance_scale": dict(zip(OUTPUTS, c.variance_scale.tolist(), strict=True)),
+            "heldout_coverage_2sigma_raw": dict(zip(OUTPUTS, c.heldout_raw.tolist(), strict=True)),
+            "heldout_coverage_2sigma": dict(zip(OUTPUTS, c.heldout.tolist(), strict=True)),
+            "folds": c.folds,
+            "time_s": self.calibration_time_s,
+        }
 
 
 def load_training_backend() -> None:
@@ -297,19 +315,38 @@ def fit_map(
     seed: int = 0,
     iterations: int | None = None,
     meta: dict[str, Any] | None = None,
+    calibrate: bool = True,
 ) -> FittedMap:
     """Train the two-output SVGP (thesis defaults) on ``samples`` and export it.
 
     ``iterations``: the exploration iterations that produced the data (batch size
     ``10 x iterations``); None estimates it from the data size (:mod:`companion.gp.svgp`).
+    With ``calibrate`` (:mod:`companion.gp.calibration`) the noise is the first-difference
+    estimate of the samples, fixed, and the latent variance is scaled by the blocked 5-fold
+    cross-validation (five more trainings); without it the noise is learnt, as the thesis.
     """
     from companion.gp.export import to_gp_map
     from companion.gp.svgp import SVGPConfig, train_svgp
 
-    trained = train_svgp(
-        samples.xy, samples.d, SVGPConfig(kernel=kernel, iterations=iterations), seed=seed
+    if not calibrate:
+        cfg = SVGPConfig(kernel=kernel, iterations=iterations)
+        trained = train_svgp(samples.xy, samples.d, cfg, seed=seed)
+        return FittedMap(to_gp_map(trained, meta), trained.report, trained)
+    noise = difference_noise(samples.t, samples.d)
+    cfg = SVGPConfig(
+        kernel=kernel, iterations=iterations, fixed_noise=(float(noise[0]), float(noise[1]))
     )
-    return FittedMap(to_gp_map(trained, meta), trained.report, trained)
+    trained = train_svgp(samples.xy, samples.d, cfg, seed=seed)
+    t0 = time.perf_counter()
+    cal = cross_validate(
+        samples.xy,
+        samples.d,
+        noise,
+        lambda xy, d, s: to_gp_map(train_svgp(xy, d, cfg, seed=s)),
+        seed=seed,
+    )
+    gp = to_gp_map(trained, meta).with_variance_scale(cal.variance_scale)
+    return FittedMap(gp, trained.report, trained, cal, time.perf_counter() - t0)
 
 
 def fit_exact(
@@ -426,6 +463,7 @@ def run_train(opts: TrainOptions) -> dict[str, Any]:
         "train_time_s": fitted.report.train_time_s,
         "train_steps": fitted.report.steps,
         "batch_size": fitted.report.batch_size,
+        "calibration": fitted.calibration_summary(),
         "predict_time_s": prediction_time_s(gp, grid.points),
         **hyperparameters(gp),
         **metrics,

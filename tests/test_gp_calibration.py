@@ -1,0 +1,118 @@
+"""Honest noise, held-out calibration of the latent variance, and the scaled map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.gp.calibration import (
+    TWO_SIGMA_MASS,
+    CalibrationError,
+    coverage,
+    cross_validate,
+    difference_noise,
+    fold_labels,
+    variance_scale,
+)
+from companion.gp.model import GPMap
+from companion.mpcc.sim import constant_wind, synthetic_gp
+
+
+def test_difference_noise_recovers_white_noise_on_a_smooth_signal() -> None:
+    rng = np.random.default_rng(0)
+    t = 0.25 * np.arange(4000)
+    smooth = np.column_stack([np.sin(0.05 * t), 0.5 * np.cos(0.03 * t)])
+    std = np.array([0.1, 0.05])
+    est = difference_noise(t, smooth + std * rng.standard_normal((t.size, 2)))
+    assert est == pytest.approx(std**2, rel=0.08)
+
+
+def test_difference_noise_skips_gaps_between_flights() -> None:
+    t = np.concatenate([0.25 * np.arange(50), 0.25 * np.arange(50)])  # two flights
+    d = np.concatenate([np.zeros((50, 2)), np.full((50, 2), 3.0)])  # a jump between them
+    assert np.allclose(difference_noise(t, d), 1e-4)  # the jump is no noise (floor)
+    with pytest.raises(CalibrationError, match="pairs"):
+        difference_noise(np.array([0.0, 5.0]), np.zeros((2, 2)))
+
+
+def test_fold_labels_are_contiguous_blocks_dealt_round_robin() -> None:
+    labels = fold_labels(20, folds=2, blocks_per_fold=2)
+    assert labels.tolist() == [0] * 5 + [1] * 5 + [0] * 5 + [1] * 5
+    with pytest.raises(CalibrationError, match="folds"):
+        fold_labels(3, folds=2, blocks_per_fold=2)
+
+
+def test_variance_scale_recovers_an_underestimate() -> None:
+    rng = np.random.default_rng(1)
+    n = 20000
+    var_f = np.full((n, 2), 0.01)
+    noise = np.array([0.0, 0.02])
+    true_q = np.array([4.0, 9.0])
+    resid = rng.standard_normal((n, 2)) * np.sqrt(true_q * var_f + noise)
+    q = variance_scale(resid, var_f, noise)
+    assert q == pytest.approx(true_q, rel=0.06)
+    assert coverage(resid, q * var_f + noise) == pytest.approx([TWO_SIGMA_MASS] * 2, abs=1e-3)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.1, 10.0), st.integers(0, 1000))
+def test_variance_scale_reaches_the_level(scale: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    resid = scale * rng.standard_normal((200, 2))
+    var_f = rng.uniform(0.01, 1.0, (200, 2))
+    q = variance_scale(resid, var_f, np.zeros(2), q_min=1e-9)
+    assert np.all(coverage(resid, q * var_f) >= TWO_SIGMA_MASS)
+
+
+def test_scaled_map_scales_the_latent_variance_only() -> None:
+    gp = synthetic_gp(constant_wind(0.5, -0.2))
+    q = np.array([3.0, 0.5])
+    cal = gp.with_variance_scale(q)
+    xy = np.random.default_rng(2).uniform(-8, 8, (50, 2))
+    m0, v0 = gp.predict(xy)
+    m1, v1 = cal.predict(xy)
+    assert np.allclose(m0, m1) and np.allclose(v1, q * v0)
+    _, n1 = cal.predict(xy, include_noise=True)
+    assert np.allclose(n1, q * v0 + gp.noise)
+    fn = cal.casadi_functions().var  # the CasADi variance carries the same scale
+    p = cal.casadi_params()
+    got = np.array([np.asarray(fn(x, p)).ravel() for x in xy])
+    assert np.allclose(got, v1, rtol=1e-9, atol=1e-12)
+
+
+def test_scaled_map_round_trips(tmp_path: object) -> None:
+    from pathlib import Path
+
+    gp = synthetic_gp(constant_wind(0.5, -0.2)).with_variance_scale([2.0, 5.0])
+    path = gp.save(Path(str(tmp_path)) / "gp.npz")
+    back = GPMap.load(path)
+    assert back.variance_scale.tolist() == [2.0, 5.0]
+    assert back.header()["variance_scale"] == [2.0, 5.0]
+    with pytest.raises(ValueError, match="variance_scale"):
+        gp.with_variance_scale([0.0, 1.0])
+
+
+def test_cross_validation_inflates_an_overconfident_model() -> None:
+    """A 'model' that predicts the true field with a variance 16x too small is scaled up by
+    about 16 on held-out data; the noise is the measurement noise of the samples."""
+    rng = np.random.default_rng(3)
+    n = 2000
+    xy = rng.uniform(-5, 5, (n, 2))
+    field_err = 0.2  # the model's mean is off by N(0, 0.2^2) (its misfit)
+    d = field_err * rng.standard_normal((n, 2)) + 0.05 * rng.standard_normal((n, 2))
+
+    class Overconfident:
+        def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return np.zeros((len(x), 2)), np.full((len(x), 2), field_err**2 / 16)
+
+    cal = cross_validate(
+        xy,
+        d,
+        np.array([0.05**2] * 2),
+        lambda _x, _d, _s: Overconfident(),
+        folds=5,  # type: ignore[arg-type,return-value]
+    )
+    assert cal.variance_scale == pytest.approx([16.0, 16.0], rel=0.15)
+    assert np.all(cal.heldout_raw < 0.6) and np.allclose(cal.heldout, TWO_SIGMA_MASS, atol=0.01)
