@@ -170,7 +170,9 @@ class ExactGPConfig:
 
 @dataclass(frozen=True, slots=True)
 class TrainReport:
-    """What training did: samples, minibatch size, optimiser steps, wall time [s], final loss."""
+    """What training did: samples, minibatch size, optimiser steps, wall time [s], final loss,
+    and the CPU time [s] of the training thread (``time.thread_time``: on a shared machine the
+    wall time also counts the other jobs)."""
 
     n_samples: int
     batch_size: int
@@ -179,6 +181,7 @@ class TrainReport:
     final_loss: float
     seed: int
     config: dict[str, Any]
+    train_cpu_s: float = math.nan
 
 
 @dataclass
@@ -362,7 +365,7 @@ def train_svgp(
         elbo = gpytorch.mlls.VariationalELBO(likelihood, model, num_data=n)
         steps = 0
         loss_value = math.nan
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         with (
             gpytorch.settings.lazily_evaluate_kernels(False),
             gpytorch.settings.debug(False),
@@ -377,10 +380,10 @@ def train_svgp(
                     optimiser.step()
                     steps += 1
                 loss_value = float(loss.detach())
-        elapsed = time.perf_counter() - t0
+        elapsed, cpu = time.perf_counter() - t0, time.thread_time() - c0
         model.eval()
         likelihood.eval()
-    report = TrainReport(n, batch, steps, elapsed, loss_value, s, asdict(cfg))
+    report = TrainReport(n, batch, steps, elapsed, loss_value, s, asdict(cfg), cpu)
     log.info("SVGP trained on %d samples: %d steps of %d in %.2f s", n, steps, batch, elapsed)
     return TrainedSVGP(model, likelihood, report, cfg.kernel)
 

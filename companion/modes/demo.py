@@ -33,6 +33,7 @@ from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.reproduce_ch3 import markdown as ch3_markdown
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
+from companion.modes.track_figure import lemniscate_track_figure
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +168,11 @@ def stage_mpcc(out: Path, opts: DemoOptions, vehicle: Path, gp: Path) -> str:
             )
         )
     (folder / "mpcc.json").write_text(json.dumps(rows, indent=2) + "\n")
-    return _demote(ch3_markdown(rows, None, opts.seed))
+    logs = [(case, folder / f"{name}.mcap") for case, (_, _, name) in cases.items()]
+    tracks = lemniscate_track_figure(folder / "tracks.png", logs)
+    return (
+        _demote(ch3_markdown(rows, None, opts.seed)) + f"\n![flown tracks](3-mpcc/{tracks.name})\n"
+    )
 
 
 HIDDEN_EFFECT = "attitude_bias"  # what the demo hides in the "measured" flights

@@ -514,6 +514,7 @@ def explore(opts: ExploreOptions) -> ExploreRun:
         "path_length_m": flyer.path_length_m,
         "samples": len(samples),
         "train_time_s": fitted.report.train_time_s,
+        "train_cpu_s": fitted.report.train_cpu_s,
         "train_time_total_s": train_total,
         "train_steps": fitted.report.steps,
         "batch_size": fitted.report.batch_size,

@@ -151,10 +151,11 @@ def markdown(rows: dict[str, Any], mc: dict[str, Any] | None, seed: int) -> str:
         "GP-MPCC, one lap of the lemniscate (Bernoulli, half-width 4 m) around the obstacle at",
         "the origin (r_obst 0.3 m, r_quad 0.325 m), bundled emulator in lockstep (default truth).",
         "Prediction RMSE: plan positions 1 s ahead (N = 20) vs flown. Thesis column: Table 3-2.",
+        "Contour RMSE away: samples more than 1.5 m from the r_quad + r_obst disc (no detour).",
         "",
-        "| case | prediction RMSE [m] | thesis | 1-step [m] | contour RMSE [m] | min clearance"
-        " [m] | entries | solve median / p95 [ms] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | prediction RMSE [m] | thesis | 1-step [m] | contour RMSE [m] | contour RMSE"
+        " away [m] | min clearance [m] | entry steps | solve median / p95 [ms] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for case, res in rows.items():
         if "prediction_rmse_m" not in res:
@@ -167,8 +168,9 @@ def markdown(rows: dict[str, Any], mc: dict[str, Any] | None, seed: int) -> str:
         lines.append(
             f"| {case} | {res['prediction_rmse_m']:.3f} | "
             f"{thesis if thesis is not None else '-'} | {res['prediction_rmse_1step_m']:.3f} | "
-            f"{res['contour_rmse_m']:.3f} | {res['min_clearance_m']:.3f} | {res['collisions']} |"
-            f" {s['median']:.2f} / {s['p95']:.2f} |"
+            f"{res['contour_rmse_m']:.3f} | {res['contour_rmse_away_m']:.3f} | "
+            f"{res['min_clearance_m']:.3f} | {res['entry_steps']} | "
+            f"{s['median']:.2f} / {s['p95']:.2f} |"
         )
     explorations = {k: v for k, v in rows.items() if k.endswith("exploration")}
     if explorations:

@@ -25,7 +25,9 @@ from matplotlib.patches import Circle, Ellipse
 from numpy.typing import NDArray
 
 from companion.modes.wind_figures import DPI, ITERATION_COLOURS
-from companion.mpcc.constraints import Obstacle, ellipse_axes
+from companion.mpcc.config import MpccConfig
+from companion.mpcc.constraints import THESIS_OBSTACLE, Obstacle, ellipse_axes
+from companion.path.paths import named_path
 from companion.telemetry.mcap_reader import read_recording
 
 FloatArray = NDArray[np.float64]
@@ -162,4 +164,24 @@ def track_figure_from_logs(
     return track_figure(path, reference, tracks, obstacles, r_quad=r_quad, delta=delta)
 
 
-__all__ = ["FlownTrack", "read_track", "track_figure", "track_figure_from_logs"]
+def lemniscate_track_figure(
+    path: Path,
+    logs: Sequence[tuple[str, Path]],
+    *,
+    r_quad: float = MpccConfig().r_quad,
+    delta: float = MpccConfig().delta,
+    altitude: float = 1.0,
+) -> Path:
+    """The thesis scene (``companion fly --path lemniscate``, the obstacle at the origin) for
+    MPCC flight logs ``(label, file)``; ``r_quad`` [m] the radius the constraints used."""
+    ref = named_path("lemniscate", altitude).points(600)
+    return track_figure_from_logs(path, logs, ref, [THESIS_OBSTACLE], r_quad=r_quad, delta=delta)
+
+
+__all__ = [
+    "FlownTrack",
+    "lemniscate_track_figure",
+    "read_track",
+    "track_figure",
+    "track_figure_from_logs",
+]

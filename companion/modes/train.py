@@ -461,6 +461,7 @@ def run_train(opts: TrainOptions) -> dict[str, Any]:
             "points": len(grid.points),
         },
         "train_time_s": fitted.report.train_time_s,
+        "train_cpu_s": fitted.report.train_cpu_s,
         "train_steps": fitted.report.steps,
         "batch_size": fitted.report.batch_size,
         "calibration": fitted.calibration_summary(),
