@@ -27,7 +27,9 @@ the emulator's CPU).
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
+import json
 import logging
 import math
 import os
@@ -327,6 +329,66 @@ def run_campaign(options: CampaignOptions) -> dict[str, Any]:
     return out
 
 
+PROFILE_GROUPS: Final = (
+    ("solver (SQP-RTI, HPIPM)", "companion/mpcc/solver.py", "solve"),
+    ("covariance propagation (eq. 3-11)", "companion/mpcc/uncertainty.py", "propagate"),
+    ("MPCC step, the rest", "companion/mpcc/controller.py", "command"),
+    ("MAVLink receive and parse", "companion/link/mavlink_link.py", "poll"),
+    ("MAVLink send", "companion/link/mavlink_link.py", "_send"),
+    ("telemetry (sink encoding)", "companion/telemetry/sink.py", "_put"),
+    ("companion process, whole lap", "companion/modes/campaign.py", "fly"),
+)
+"""Inclusive CPU times reported by :func:`profile_lap`: (label, file suffix, function)."""
+
+
+def profile_lap(options: CampaignOptions) -> dict[str, Any]:
+    """One lap of ``options`` (seed ``lap_seeds(seed, 1)[0]``) under cProfile with a CPU
+    clock: inclusive CPU seconds per :data:`PROFILE_GROUPS` entry ("MPCC step, the rest" is
+    the MPCC step less the solver and the covariance propagation), the emulator process's
+    CPU time and the wall time. The profiler adds its own overhead to the companion figures.
+    """
+    files = LapFiles(
+        vehicle=options.vehicle.read_bytes(),
+        wind=options.wind.read_bytes(),
+        gp=options.gp.read_bytes() if options.gp is not None else None,
+    )
+    runner = LapRunner(files, options.constraints, options.delta)
+    prof = cProfile.Profile(time.process_time)
+    prof.enable()
+    _, lap = runner.fly(0, lap_seeds(options.seed, 1)[0])
+    prof.disable()
+    prof.create_stats()
+    stats: dict[tuple[str, int, str], tuple[Any, ...]] = prof.stats
+    cum = {label: 0.0 for label, _, _ in PROFILE_GROUPS}
+    for (file, _, func), row in stats.items():
+        for label, suffix, name in PROFILE_GROUPS:
+            if func == name and file.endswith(suffix):
+                cum[label] += float(row[3])
+    cum["MPCC step, the rest"] -= (
+        cum["solver (SQP-RTI, HPIPM)"] + cum["covariance propagation (eq. 3-11)"]
+    )
+    return {
+        "cpu_s": cum,
+        "emulator_cpu_s": lap["emulator_cpu_s"],
+        "wall_s": lap["wall_s"],
+        "sim_time_s": lap["sim_time_s"],
+        "load_average": list(os.getloadavg()),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m companion.modes.campaign --laps 1 --wind W.toml [...] --json OUT``: one
+    profiled lap (:func:`profile_lap`), the breakdown printed and written."""
+    p = argparse.ArgumentParser(prog="python -m companion.modes.campaign", description=__doc__)
+    add_arguments(p)
+    args = p.parse_args(argv)
+    out = profile_lap(options_from_args(args))
+    text = json.dumps(out, indent=2)
+    args.json.write_text(text + "\n")
+    print(text)
+    return 0
+
+
 __all__ = [
     "CampaignError",
     "CampaignOptions",
@@ -334,6 +396,11 @@ __all__ = [
     "add_arguments",
     "lap_seeds",
     "options_from_args",
+    "profile_lap",
     "run_campaign",
     "summarise",
 ]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
