@@ -10,6 +10,7 @@ own offboard-loss failsafe when the companion dies.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -36,6 +37,7 @@ pytestmark = [
     pytest.mark.skipif(not px4_sih.available(), reason=px4_sih.SKIP_REASON),
 ]
 PRIOR = ROOT / "config" / "vehicle" / "px4_sih_prior.toml"
+IDENTIFIED = ROOT / "config" / "vehicle" / "px4_sih_identified.toml"
 TEST_TIMEOUT_S = 120
 
 
@@ -103,6 +105,23 @@ def _fly_routine(px4: px4_sih.Px4Instance, tmp_path: Path, routine: str, duratio
         )
     )
     return read_recording(summary["flights"][0]["record"]).flight_log()
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
+    """The GP-MPCC flies the lemniscate around the thesis' obstacle on PX4 with the vehicle
+    identified on PX4 SIH (``config/vehicle/px4_sih_identified.toml``), lands and disarms."""
+    record = tmp_path / "mpcc.mcap"
+    session = dataclasses.replace(_session(px4, record), vehicle=load_vehicle(IDENTIFIED))
+    result = run_fly(
+        FlyOptions(session=session, controller="mpcc", path="lemniscate", progress=False)
+    )
+    assert result["solver_failures"] == 0
+    assert result["lap_time_s"] < 40.0  # the whole lap was flown by progress
+    assert result["contour_rmse_m"] < 0.6
+    assert result["min_clearance_m"] > -0.15  # measured, reported; the goal is 0 entries
+    assert "Mode: AUTO_LAND" in _events(record)
+    assert not read_recording(record).topic("/state")[-1].data["armed"]
 
 
 @pytest.mark.timeout(TEST_TIMEOUT_S)

@@ -54,6 +54,7 @@ from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.reproduce_ch3 import markdown as ch3_markdown
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
+from companion.modes.track_figure import lemniscate_track_figure
 from companion.telemetry.mcap_reader import read_recording
 from windnav_config import config_path
 
@@ -300,7 +301,10 @@ def stage_mpcc(
         if opts.connect is None
         else f"{target.autopilot} ({target.kind}), vehicle `{vehicle.name}`"
     )
-    return rows, _demote(ch3_markdown(rows, None, opts.seed, flown_on))
+    logs = [(case, folder / f"{name}.mcap") for case, (_, _, name) in cases.items()]
+    tracks = lemniscate_track_figure(folder / "tracks.png", logs)
+    section = _demote(ch3_markdown(rows, None, opts.seed, flown_on))
+    return rows, section + f"\n![flown tracks](3-mpcc/{tracks.name})\n"
 
 
 HIDDEN_EFFECT = "attitude_bias"  # what the demo hides in the "measured" flights

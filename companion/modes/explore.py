@@ -443,7 +443,7 @@ def explore(opts: ExploreOptions) -> ExploreRun:
             }
             if "mse" in m:
                 entry["mse"] = m["mse"]
-                entry["truth_within_2sigma"] = m["truth_within_2sigma"]["both"]
+                entry["coverage_2sigma"] = m["coverage_2sigma"]["both"]
             history.append(entry)
             return f, s
 
@@ -514,9 +514,11 @@ def explore(opts: ExploreOptions) -> ExploreRun:
         "path_length_m": flyer.path_length_m,
         "samples": len(samples),
         "train_time_s": fitted.report.train_time_s,
+        "train_cpu_s": fitted.report.train_cpu_s,
         "train_time_total_s": train_total,
         "train_steps": fitted.report.steps,
         "batch_size": fitted.report.batch_size,
+        "calibration": fitted.calibration_summary(),
         "predict_time_s": tr.prediction_time_s(gp, grid.points),
         **metrics,
         **tr.hyperparameters(gp),

@@ -28,7 +28,9 @@ from companion.flight import mission
 from companion.model.quadrotor import NominalModel
 from companion.modes.laps import CONTROLLERS, fly_reference
 from companion.modes.session import Session, SessionOptions
+from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import Obstacle
+from companion.path.metrics import lap_safety
 from companion.path.paths import NAMED_PATHS as PATHS
 from companion.path.paths import Path, Polyline, TrackingReference
 from companion.path.paths import named_path as make_path
@@ -51,8 +53,9 @@ __all__ = [
 @dataclass(frozen=True, slots=True)
 class FlyOptions:
     """What to fly. ``controller`` a name of :data:`CONTROLLERS`; ``speed`` [m/s] the path
-    speed of the PID and the LQR; the MPCC tracks ``v_ref`` of its settings (2 m/s, thesis
-    Table 3-1)."""
+    speed of the PID and the LQR; the MPCC tracks ``v_ref`` of its settings ``mpcc`` (a TOML
+    file read by the strict loader, or the settings themselves; None: the defaults, 2 m/s as
+    thesis Table 3-1), ``constraints`` and ``delta`` override its constraint kind and delta."""
 
     session: SessionOptions
     controller: str = "pid"
@@ -61,7 +64,7 @@ class FlyOptions:
     altitude: float = 1.0
     progress: bool = True
     gp: FsPath | None = None
-    mpcc: FsPath | None = None  # MPCC settings (TOML of MpccConfig); None: the defaults
+    mpcc: FsPath | MpccConfig | None = None  # MPCC settings; None: the defaults
     constraints: str | None = None  # None: the MPCC settings' ("chance" by default)
     delta: float | None = None  # None: the MPCC settings' (0.05 by default)
     obstacle: bool = True
@@ -163,6 +166,7 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         "collisions": int(np.sum((clear[1:] < 0) & (clear[:-1] >= 0)) + (clear[0] < 0))
         if obstacles
         else 0,
+        **lap_safety(errors, clear),
         "sim_time_s": stats.sim_s,
         "wall_time_s": time.monotonic() - wall0,
         "loop_speedup": stats.speedup,
@@ -173,4 +177,3 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         "record": str(options.session.record) if options.session.record else None,
     }
     return result | lap_ctrl.figures()
-

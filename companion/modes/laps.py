@@ -177,7 +177,7 @@ class MpccLap:
         return {
             "constraints": {v: k for k, v in CONSTRAINTS.items()}[ctrl.config.constraint],
             "delta": ctrl.config.delta,
-            "mpcc": str(self.options.mpcc) if self.options.mpcc else None,
+            "mpcc": None if self.options.mpcc is None else str(self.options.mpcc),
             "prediction_rmse_m": ctrl.predictions.rmse(ctrl.N),
             "prediction_rmse_1step_m": ctrl.predictions.rmse(1),
             "solve_ms": {
@@ -198,8 +198,12 @@ class MpccLap:
 
 
 def mpcc_config(options: FlyOptions) -> MpccConfig:
-    """The MPCC settings: ``--mpcc`` (strictly loaded) or the defaults, with the flags'."""
-    config = load(MpccConfig, options.mpcc) if options.mpcc is not None else MpccConfig()
+    """The MPCC settings: ``--mpcc`` (a file, strictly loaded; or given as they are) or the
+    defaults, with the flags'."""
+    if isinstance(options.mpcc, MpccConfig):
+        config = options.mpcc
+    else:
+        config = load(MpccConfig, options.mpcc) if options.mpcc is not None else MpccConfig()
     if options.constraints is not None:
         if options.constraints not in CONSTRAINTS:
             raise UsageError(f"constraints {options.constraints!r}: allowed {list(CONSTRAINTS)}")

@@ -47,9 +47,9 @@ DEFAULT_CHUNK_SIZE = 32 * 1024
 """Uncompressed chunk size [bytes]: about one second of telemetry at 50 Hz."""
 
 
-
 class RecordExistsError(CompanionError, FileExistsError):
     """The flight log to write exists already and ``force`` was not given."""
+
 
 class _UnbufferedFile:
     """A write-only file with no user-space buffer: a finished chunk is in the OS at once."""
