@@ -202,6 +202,9 @@ class AutopilotConfig:
     max_tilt: float = bounded(0.05, 1.4, "rad")
     # COM_OBL_RC_ACT: 0 Position (no RC: descends and lands), 3 Return, 4 Land, 5 Hold
     offboard_loss_action: int = field(default=0, metadata={"int_choices": (0, 3, 4, 5)})
+    rtl_return_alt: float = bounded(0.0, 500.0, "m", 30.0)  # RTL_RETURN_ALT (SIH quad: 30)
+    cruise_speed: float = bounded(0.5, 20.0, "m/s", 5.0)  # MPC_XY_CRUISE
+    acceptance_radius: float = bounded(0.05, 200.0, "m", 2.0)  # NAV_ACC_RAD (SIH quad: 2)
 
 
 # --- effects: physical discrepancies hidden in the truth, each off by default ---------------

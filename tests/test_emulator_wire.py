@@ -13,6 +13,7 @@ import math
 import random
 import select
 import socket
+import struct
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -896,16 +897,78 @@ def test_param_request_list_sends_every_parameter(client: WireClient) -> None:
     client.open_step()
     since = len(client.log)
     client.mav.param_request_list_send(1, 1)
-    client.steps(2)
-    values = client.messages("PARAM_VALUE", since)
+    client.steps(4)  # paced: 8 values per physics step
+    values = [r for r in client.messages("PARAM_VALUE", since) if _pname(r.msg) != "_HASH_CHECK"]
     assert values
     count = values[0].msg.param_count
     assert sorted(r.msg.param_index for r in values) == list(range(count))
     names = {_pname(r.msg) for r in values}
-    assert {"SIM_PAYLOAD_KG", "COM_OF_LOSS_T", "MIS_TAKEOFF_ALT"} <= names
+    assert {"SIM_PAYLOAD_KG", "COM_OF_LOSS_T", "MIS_TAKEOFF_ALT", "SYS_AUTOSTART"} <= names
+    assert len([n for n in names if not n.startswith("SIM_")]) >= 100
     by_name = {_pname(r.msg): r.msg for r in values}
     assert by_name["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
+    assert by_name["MIS_TAKEOFF_ALT"].param_value == pytest.approx(2.5)
     assert by_name["SIM_PAYLOAD_KG"].param_type == M.MAV_PARAM_TYPE_REAL32
+    # INT32 as PX4 sends it: the int's bytes in the float field
+    obl = by_name["COM_OBL_RC_ACT"]
+    assert obl.param_type == M.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", obl.param_value))[0] == 0
+    autostart = struct.unpack("<i", struct.pack("<f", by_name["SYS_AUTOSTART"].param_value))[0]
+    assert autostart == 10040  # PX4 SITL's SIH quadrotor airframe
+    (hash_check,) = [
+        r.msg for r in client.messages("PARAM_VALUE", since) if _pname(r.msg) == "_HASH_CHECK"
+    ]
+    assert (hash_check.param_index, hash_check.param_type) == (65535, M.MAV_PARAM_TYPE_UINT32)
+
+
+def test_int32_param_set_bytewise_changes_the_behaviour(client: WireClient) -> None:
+    """COM_OBL_RC_ACT = 4 (Land), sent byte-wise as QGC does for PX4: offboard loss lands."""
+    raw = struct.unpack("<f", struct.pack("<i", 4))[0]
+    echo = client.request(
+        lambda: client.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", raw, M.MAV_PARAM_TYPE_INT32),
+        lambda m: m.get_type() == "PARAM_VALUE" and _pname(m) == "COM_OBL_RC_ACT",
+    ).msg
+    assert struct.unpack("<i", struct.pack("<f", echo.param_value))[0] == 4
+    arm_and_take_off(client)
+    enter_offboard_level(client)
+    client.on_step = None
+    client.step_until(text_contains("failsafe", "offboard"), max_steps=30)
+    client.step_until(heartbeat_in(LAND), max_steps=25)
+
+
+def test_sih_mass_sets_the_vehicle_mass(client: WireClient) -> None:
+    """SIH_MASS (PX4 SIH's vehicle mass [kg]) is the emulator's body plus payload."""
+    mass = client.param_set("SIM_PAYLOAD_KG", 0.0).msg
+    assert mass.param_value == pytest.approx(0.0)
+    echo = client.param_set("SIH_MASS", 1.9).msg
+    assert echo.param_value == pytest.approx(1.9, abs=1e-6)
+    read = client.request(
+        lambda: client.mav.param_request_read_send(1, 1, b"SIM_PAYLOAD_KG", -1),
+        lambda m: m.get_type() == "PARAM_VALUE" and _pname(m) == "SIM_PAYLOAD_KG",
+    ).msg
+    assert read.param_value == pytest.approx(0.4, abs=1e-6)  # body 1.5 kg in the test file
+
+
+def passive_second_client(client: WireClient, port: int) -> WireClient:
+    """A second, passive client (system 246) the emulator has heard from."""
+    other = WireClient(port, system=246, component=191, answer=False)
+    client.step()  # the emulator hears the second client while waiting for this answer
+    other.follow(client.t)
+    return other
+
+
+def test_a_param_change_is_sent_to_every_client(
+    lockstep_emulator: EmulatorProcess, client: WireClient
+) -> None:
+    other = passive_second_client(client, lockstep_emulator.port)
+    try:
+        client.param_set("MIS_TAKEOFF_ALT", 3.0)
+        client.steps(2)  # the barrier after the next one comes after the echo
+        other.follow(client.t)
+        got = [r.msg for r in other.messages("PARAM_VALUE") if _pname(r.msg) == "MIS_TAKEOFF_ALT"]
+        assert got and got[-1].param_value == pytest.approx(3.0)
+    finally:
+        other.close()
 
 
 def test_param_set_payload_echoes_and_rejects_out_of_range(client: WireClient) -> None:
@@ -978,10 +1041,8 @@ def test_same_seed_gives_identical_telemetry(emulator_factory: EmulatorFactory) 
 def test_a_second_client_receives_the_streams(
     client: WireClient, lockstep_emulator: EmulatorProcess
 ) -> None:
-    other = WireClient(lockstep_emulator.port, system=246, component=191, answer=False)
+    other = passive_second_client(client, lockstep_emulator.port)
     try:
-        client.step()  # the emulator hears the second client while waiting for this answer
-        other.follow(client.t)
         start = len(other.log)
         client.steps(20)
         other.follow(client.t)

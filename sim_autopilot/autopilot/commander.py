@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 from sim_autopilot.autopilot.hold import AttitudeThrust, HoldController
 from sim_autopilot.autopilot.modes import Mode
+from sim_autopilot.autopilot.navigator import Leg, Navigator
 from sim_autopilot.config import AutopilotConfig, BatteryConfig
 
 DISARM_LAND_S = 2.0  # COM_DISARM_LAND
@@ -44,7 +45,9 @@ RAMP_LEAD_M = 1.5  # how far a moving height setpoint may run ahead of the vehic
 # COM_OBL_RC_ACT values the emulator implements -> the fallback mode
 OFFBOARD_LOSS_ACTIONS = {0: Mode.POSCTL, 3: Mode.AUTO_RTL, 4: Mode.AUTO_LAND, 5: Mode.AUTO_LOITER}
 # modes that descend where the vehicle is (Position mode without RC sticks, as PX4 SIH does)
-DESCENDING = (Mode.AUTO_LAND, Mode.POSCTL, Mode.AUTO_RTL)
+DESCENDING = (Mode.AUTO_LAND, Mode.POSCTL)
+# modes that fly the navigator's route (Hold: after DO_REPOSITION)
+ROUTE_MODES = (Mode.AUTO_MISSION, Mode.AUTO_RTL, Mode.AUTO_LOITER)
 
 
 class Result(enum.IntEnum):
@@ -124,6 +127,7 @@ class Commander:
         self._battery_warned = False
         self._battery_landing = False
         self._last_state: EstimatedState | None = None
+        self.navigator = Navigator()
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -228,6 +232,19 @@ class Commander:
         self._climb = True
         return Result.ACCEPTED
 
+    def fly_route(self, mode: Mode, legs: list[Leg], state: EstimatedState) -> Result:
+        """Enter ``mode`` (Mission, Return, or Hold for DO_REPOSITION) flying ``legs``."""
+        self._enter(mode, state)
+        self.navigator.start(legs, state.p)
+        return Result.ACCEPTED
+
+    def return_legs(self, state: EstimatedState) -> list[Leg]:
+        """Return: climb to RTL_RETURN_ALT above home (unless higher), fly home, land."""
+        hx, hy, hz = self.home
+        z = max(state.p[2], hz + self.config.rtl_return_alt)
+        nan = math.nan
+        return [Leg((nan, nan, z)), Leg((hx, hy, z)), Leg((hx, hy, nan), land=True)]
+
     def land(self, state: EstimatedState) -> Result:
         """MAV_CMD_NAV_LAND: descend at MPC_LAND_SPEED where the vehicle is."""
         self._enter(Mode.AUTO_LAND, state)
@@ -246,6 +263,9 @@ class Commander:
             self._intent = mode
         self._failsafe = failsafe
         self.mode = mode
+        self.navigator.clear()
+        if mode is Mode.AUTO_RTL:
+            self.navigator.start(self.return_legs(state), state.p)
         if mode is not Mode.OFFBOARD:
             self._hold.reset()
             self._set_hold_target(state)
@@ -282,7 +302,7 @@ class Commander:
             self._landed_since = t
             self._say(Severity.INFO, "Landing detected")
         elif t - self._landed_since > DISARM_LAND_S:
-            if self.mode in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL):
+            if self.mode in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL, Mode.AUTO_MISSION):
                 self.mode = self._intent = Mode.AUTO_LOITER
             self._disarm("Disarmed by landing")
 
@@ -324,7 +344,50 @@ class Commander:
             max(-tilt, min(tilt, roll)), max(-tilt, min(tilt, pitch)), yaw_rate, thrust
         )
 
+    def _route_command(self, dt: float, state: EstimatedState) -> AttitudeThrust | None:
+        """The navigator's setpoint tracked by the hold controller; None when no route."""
+        nav = self.navigator
+        if self.mode not in ROUTE_MODES or not nav.active:
+            if nav.last_goal is not None:  # the route has ended: hold at its last goal
+                self._target, nav.last_goal = nav.last_goal, None
+            return None
+        cfg = self.config
+        sp = nav.step(
+            dt, state.p, state.landed, cfg.cruise_speed, cfg.land_speed, cfg.acceptance_radius
+        )
+        if sp is None:  # done (a speed leg was last): hold at the last goal
+            self._target = nav.last_goal if nav.last_goal is not None else state.p
+            nav.last_goal = None
+            return None
+        if sp.landing and state.landed:
+            self._hold.reset()
+            return AttitudeThrust(0.0, 0.0, 0.0, IDLE_THRUST)
+        return self._track(dt, state, sp.target, sp.v_ff)
+
+    def _track(
+        self,
+        dt: float,
+        state: EstimatedState,
+        target: tuple[float, float, float],
+        v_ff: tuple[float, float, float],
+    ) -> AttitudeThrust:
+        """The hold controller toward ``target`` (ENU [m]) with velocity feedforward."""
+        return self._hold.update(
+            dt,
+            state.p,
+            state.v,
+            state.yaw,
+            state.voltage,
+            target,
+            self._target_yaw,
+            v_ff,
+            state.hover_scale,
+        )
+
     def _auto_command(self, dt: float, state: EstimatedState) -> AttitudeThrust:
+        routed = self._route_command(dt, state)
+        if routed is not None:
+            return routed
         target = self._target
         v_ff = (0.0, 0.0, 0.0)
         descending = self.mode in DESCENDING
@@ -345,17 +408,7 @@ class Commander:
         if state.landed and (descending or self._target[2] <= state.p[2] + 0.05):
             self._hold.reset()
             return AttitudeThrust(0.0, 0.0, 0.0, IDLE_THRUST)
-        return self._hold.update(
-            dt,
-            state.p,
-            state.v,
-            state.yaw,
-            state.voltage,
-            target,
-            self._target_yaw,
-            v_ff,
-            state.hover_scale,
-        )
+        return self._track(dt, state, target, v_ff)
 
     def _ramp(self, state: EstimatedState, dz: float, limit: float) -> float:
         """Move the height setpoint by ``dz`` [m], at most RAMP_LEAD_M from the vehicle and not

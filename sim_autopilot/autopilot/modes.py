@@ -24,6 +24,7 @@ class Mode(enum.Enum):
     POSCTL = (3, 0)
     AUTO_TAKEOFF = (4, 2)
     AUTO_LOITER = (4, 3)  # "Hold"
+    AUTO_MISSION = (4, 4)
     AUTO_RTL = (4, 5)
     AUTO_LAND = (4, 6)
     OFFBOARD = (6, 0)

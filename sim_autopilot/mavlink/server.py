@@ -4,16 +4,23 @@
   autopilot PX4 (12), type quadrotor (2), PX4's base_mode flags and ``custom_mode``. No extra
   heartbeat on a change: the COMMAND_ACK comes first, the next 1 Hz heartbeat shows it (PX4).
 - COMMAND_LONG / COMMAND_INT: ARM_DISARM (400), DO_SET_MODE (176), NAV_TAKEOFF (22),
-  NAV_LAND (21), REQUEST_MESSAGE (512), SET_MESSAGE_INTERVAL (511),
-  REQUEST_AUTOPILOT_CAPABILITIES (520); anything else is UNSUPPORTED. Every command is
+  NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20), DO_REPOSITION (192), DO_CHANGE_SPEED (178),
+  MISSION_START (300), DO_SET_MISSION_CURRENT (224), REQUEST_MESSAGE (512),
+  SET_MESSAGE_INTERVAL (511), REQUEST_AUTOPILOT_CAPABILITIES (520), REQUEST_PROTOCOL_VERSION
+  (519); anything else is UNSUPPORTED. Every command is
   answered with COMMAND_ACK addressed to the sender; NaN params mean "unused". NAV_TAKEOFF's
   param 7 is an altitude AMSL (NaN: MIS_TAKEOFF_ALT), as on PX4.
-  REQUEST_MESSAGE serves every streamed message plus AUTOPILOT_VERSION and GPS_GLOBAL_ORIGIN.
+  REQUEST_MESSAGE serves every streamed message plus AUTOPILOT_VERSION, GPS_GLOBAL_ORIGIN and
+  PROTOCOL_VERSION.
+- The mission micro-service for mission, fence and rally (:mod:`.mission`); AUTO_MISSION flies
+  the mission with the navigator, reporting MISSION_ITEM_REACHED and MISSION_CURRENT.
+- MAVLink FTP: every request is answered with a NAK (:mod:`.ftp`).
 - SET_ATTITUDE_TARGET per type_mask (quaternion NED->FRD, body yaw rate, thrust 0..1). A
   setpoint with a non-finite or out-of-range value, or one that ignores attitude, yaw rate and
   thrust alike (it carries nothing, so it must not keep the offboard stream alive), is dropped
   and counted (:data:`INVALID_SETPOINT`, :data:`EMPTY_SETPOINT`).
-- PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET for the SIM_ and a few PX4 parameters.
+- PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET: PX4's parameters with its names, types
+  and defaults plus the emulator's SIM_ ones (:mod:`.params`); a change goes to every client.
 - TIMESYNC: requests (tc1 = 0) are answered as PX4 does; responses close a lockstep step
   (see ``sim_autopilot.runtime``).
 - Streams at PX4-like default rates, changeable with SET_MESSAGE_INTERVAL; intervals are
@@ -26,19 +33,24 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_autopilot.autopilot.commander import (
+    OFFBOARD_LOSS_ACTIONS,
     Commander,
     EstimatedState,
     Result,
     Severity,
 )
 from sim_autopilot.autopilot.modes import Mode
-from sim_autopilot.mavlink import wire
+from sim_autopilot.autopilot.navigator import Leg
+from sim_autopilot.mavlink import ftp, wire
+from sim_autopilot.mavlink.extra_messages import PROTOCOL_VERSION_ID, ProtocolVersionMessage
+from sim_autopilot.mavlink.mission import MISSION, MissionService, Peer
+from sim_autopilot.mavlink.params import HASH_NAME, Param, ParamTable, from_wire
 from sim_autopilot.mavlink.transport import Client, UdpTransport
 from sim_autopilot.physics import frames
 from sim_autopilot.physics.vehicle import TruthState, TruthVehicle
@@ -63,13 +75,23 @@ SENSORS = (
     | M.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 PREARM_CHECK = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
+# what the emulator does implement (PX4 SITL also has FTP, SET_POSITION_TARGET_LOCAL_NED and
+# flight termination: 59647)
 CAPABILITIES = (
-    M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
-PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, official
+PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0, official
+MAVLINK_VERSION = (200, 100, 200)  # PROTOCOL_VERSION: version, min, max
+PARAMS_PER_STEP = 8  # parameter-list values per physics step (3200/s at 400 Hz)
+UNIX_EPOCH_US = 1_767_225_600_000_000  # SYSTEM_TIME at boot: 2026-01-01 UTC (deterministic)
 INVALID_SETPOINT = "invalid setpoint values"
 EMPTY_SETPOINT = "setpoint carries nothing"
 _IGNORE_ALL = wire.IGNORE_ATTITUDE | wire.IGNORE_YAW_RATE | wire.IGNORE_THRUST
@@ -87,18 +109,13 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    # PX4's GCS-link rates (measured on PX4 v1.16 SITL); SYSTEM_TIME at its onboard-link rate
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+    M.MAVLINK_MSG_ID_ALTITUDE: 1.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
-
-
-@dataclass
-class Param:
-    """One parameter exposed over the PARAM protocol (all REAL32)."""
-
-    name: str
-    get: Callable[[], float]
-    set: Callable[[float], None] | None
-    lo: float
-    hi: float
 
 
 class MavlinkServer:
@@ -142,7 +159,15 @@ class MavlinkServer:
             M.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
             M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
+            M.MAVLINK_MSG_ID_MISSION_CURRENT: self._mission_current,
+            M.MAVLINK_MSG_ID_VFR_HUD: self._vfr_hud,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
+            M.MAVLINK_MSG_ID_ALTITUDE: self._altitude,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: self._system_time,
+            PROTOCOL_VERSION_ID: lambda: ProtocolVersionMessage(*MAVLINK_VERSION),
         }
+        self.mission = MissionService()
+        self._param_queue: dict[tuple[str, int], int] = {}  # client -> next index of its list
 
     # --- time ---------------------------------------------------------------------------
 
@@ -190,14 +215,18 @@ class MavlinkServer:
     # --- streams ------------------------------------------------------------------------
 
     def send_due_streams(self) -> None:
-        """Send every stream whose interval divides the current step."""
+        """Send every stream whose interval divides the current step, and the next batch of
+        any parameter list being fetched."""
         for msg_id, period in self.periods.items():
             if period > 0 and self.step % period == 0:
                 self.transport.send(self._builders[msg_id]())
+        if self._param_queue:
+            self._send_param_batches()
         self.flush_events()
 
     def flush_events(self) -> None:
-        """Send the commander's queued STATUSTEXT events."""
+        """Send the commander's queued STATUSTEXT events and mission progress."""
+        self._report_reached()
         events = self.commander.events
         while events:
             severity, text = events.popleft()
@@ -361,6 +390,67 @@ class MavlinkServer:
         lat, lon, alt = wire.local_to_global(0.0, 0.0, 0.0)
         return M.MAVLink_gps_global_origin_message(lat, lon, alt, self.time_usec)
 
+    def _report_reached(self) -> None:
+        """MISSION_ITEM_REACHED for each item the navigator completed, then MISSION_CURRENT."""
+        reached = self.commander.navigator.reached
+        if not reached:
+            return
+        count = len(self.mission.lists[MISSION])
+        while reached:
+            seq = reached.popleft()
+            self.transport.send(M.MAVLink_mission_item_reached_message(seq))
+            if seq + 1 < count:
+                self.mission.current = seq + 1
+            else:
+                self.mission.done = True
+        self.transport.send(self._mission_current())
+
+    def _mission_current(self) -> mavlink.MAVLink_message:
+        return self.mission.current_message(self.commander.mode is Mode.AUTO_MISSION)
+
+    def _vfr_hud(self) -> mavlink.MAVLink_message:
+        s = self.estimate
+        vn, ve, vd = frames.enu_to_ned(s.v_enu)
+        speed = math.hypot(vn, ve)
+        heading = round(math.degrees(math.pi / 2 - s.yaw)) % 360
+        alt = wire.ORIGIN_ALT_M + s.p_enu[2]
+        throttle = round(100 * self.commander.inner_command.thrust)
+        return M.MAVLink_vfr_hud_message(speed, speed, heading, throttle, alt, -vd)
+
+    def _gps_raw_int(self) -> mavlink.MAVLink_message:
+        s = self.estimate
+        lat, lon, alt = wire.local_to_global(*s.p_enu)
+        vn, ve, _ = frames.enu_to_ned(s.v_enu)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360 * 100) if math.hypot(vn, ve) > 0.1 else 0
+        return M.MAVLink_gps_raw_int_message(
+            self.time_usec,
+            M.GPS_FIX_TYPE_3D_FIX,
+            lat,
+            lon,
+            alt,
+            70,  # eph, epv [cm]: HDOP/VDOP-like, as SIH's simulated GPS
+            100,
+            round(math.hypot(vn, ve) * 100),
+            cog,
+            10,
+            alt,
+            500,  # h_acc, v_acc [mm], vel_acc [mm/s], hdg_acc
+            800,
+            300,
+            0,
+            0,
+        )
+
+    def _altitude(self) -> mavlink.MAVLink_message:
+        z = self.estimate.p_enu[2]
+        amsl = wire.ORIGIN_ALT_M + z
+        return M.MAVLink_altitude_message(
+            self.time_usec, amsl, amsl, z, z - self.commander.home[2], math.nan, math.nan
+        )
+
+    def _system_time(self) -> mavlink.MAVLink_message:
+        return M.MAVLink_system_time_message(UNIX_EPOCH_US + self.time_usec, self.time_boot_ms)
+
     def _autopilot_version(self) -> mavlink.MAVLink_message:
         zeros8 = [0] * 8
         return M.MAVLink_autopilot_version_message(
@@ -396,13 +486,40 @@ class MavlinkServer:
         elif kind == "TIMESYNC":
             self._on_timesync(client, msg)
         elif kind == "PARAM_REQUEST_LIST":
-            if msg.target_system in (0, self.system_id):
-                for index in range(len(self.params)):
-                    self._send_param(index, client)
+            self._on_param_list(client, msg)
         elif kind == "PARAM_REQUEST_READ":
             self._on_param_read(client, msg)
         elif kind == "PARAM_SET":
             self._on_param_set(client, msg)
+        elif kind.startswith("MISSION_"):
+            self._on_mission(client, msg)
+        elif kind == "FILE_TRANSFER_PROTOCOL" and msg.target_system in (0, self.system_id):
+            to = (client.system, client.component)
+            self.transport.send(ftp.nak_for(msg.payload, to), to=client.address)
+
+    def _on_mission(self, client: Client, msg: mavlink.MAVLink_message) -> None:
+        if msg.target_system not in (0, self.system_id):
+            return
+        kind, ms, address = msg.get_type(), self.mission, client.address
+
+        def send(reply: mavlink.MAVLink_message) -> None:
+            self.transport.send(reply, to=address)
+
+        peer = Peer(address, (client.system, client.component), send)
+        if kind == "MISSION_REQUEST_LIST":
+            ms.on_request_list(int(msg.mission_type), peer)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            ms.on_request(msg, peer)
+        elif kind == "MISSION_COUNT":
+            ms.on_count(msg, peer)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            ms.on_item(msg, peer)
+        elif kind == "MISSION_CLEAR_ALL":
+            ms.on_clear(int(msg.mission_type), peer)
+        elif kind == "MISSION_SET_CURRENT" and ms.set_current(int(msg.seq)):
+            if self.commander.mode is Mode.AUTO_MISSION:
+                self._start_mission()
+            self.transport.send(self._mission_current())
 
     def _on_set_attitude_target(
         self, client: Client, msg: mavlink.MAVLink_set_attitude_target_message
@@ -440,11 +557,12 @@ class MavlinkServer:
             params += [float(msg.x), float(msg.y), float(msg.z)]
         else:
             params += [float(msg.param5), float(msg.param6), float(msg.param7)]
-        result = self._execute(client, cmd, params)
+        frame = int(msg.frame) if msg.get_type() == "COMMAND_INT" else None
+        result = self._execute(client, cmd, params, frame)
         self.flush_events()  # before the ACK: a client that returns on the ACK has the text
         self._ack(client, cmd, result)
 
-    def _execute(self, client: Client, cmd: int, p: list[float]) -> Result:
+    def _execute(self, client: Client, cmd: int, p: list[float], frame: int | None) -> Result:
         c, est, t = self.commander, self.estimated(), self.t
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             force = p[1] == 21196.0
@@ -458,7 +576,26 @@ class MavlinkServer:
             if mode is None:
                 self.statustext(Severity.ERROR, "Mode not supported by the emulator")
                 return Result.UNSUPPORTED
+            if mode is Mode.AUTO_MISSION:
+                return self._start_mission()
             return c.set_mode(t, mode, est)
+        if cmd == M.MAV_CMD_MISSION_START:
+            return self._start_mission() if c.armed else Result.DENIED
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return c.set_mode(t, Mode.AUTO_RTL, est)
+        if cmd == M.MAV_CMD_DO_REPOSITION:
+            return self._reposition(p, frame)
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            if not (math.isfinite(p[1]) and 0.0 < p[1] <= 20.0):
+                return Result.DENIED if math.isfinite(p[1]) and p[1] > 0 else Result.ACCEPTED
+            c.navigator.speed = p[1]
+            return Result.ACCEPTED
+        if cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            ok = math.isfinite(p[0]) and self.mission.set_current(int(p[0]))
+            return Result.ACCEPTED if ok else Result.DENIED
+        if cmd == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            self.transport.send(ProtocolVersionMessage(*MAVLINK_VERSION), to=client.address)
+            return Result.ACCEPTED
         if cmd == M.MAV_CMD_NAV_TAKEOFF:  # param 7: AMSL [m]
             return c.takeoff(t, est, wire.amsl_to_up(p[6]))
         if cmd == M.MAV_CMD_NAV_LAND:
@@ -476,6 +613,33 @@ class MavlinkServer:
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(p[0], p[1])
         return Result.UNSUPPORTED
+
+    def _start_mission(self) -> Result:
+        """Mission mode from the current item; refused without a mission."""
+        legs = self.mission.legs(self.commander.home)
+        if not legs:
+            self.statustext(Severity.CRITICAL, "Mission rejected: no mission uploaded")
+            return Result.TEMPORARILY_REJECTED
+        self.mission.done = False
+        return self.commander.fly_route(Mode.AUTO_MISSION, legs, self.estimated())
+
+    def _reposition(self, p: list[float], frame: int | None) -> Result:
+        """DO_REPOSITION: fly to (lat, lon, alt) in Hold; NaN keeps that coordinate. COMMAND_LONG
+        carries degrees and AMSL, COMMAND_INT degE7 in its frame (AMSL or relative)."""
+        c = self.commander
+        scale = 1.0 if frame is None else 1e-7
+        lat, lon, alt = p[4] * scale, p[5] * scale, p[6]
+        if math.isfinite(lat) and math.isfinite(lon) and (lat or lon):
+            x, y = wire.global_to_local(lat, lon)
+        else:
+            x = y = math.nan
+        relative = frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        z = c.home[2] + alt if relative else wire.amsl_to_up(alt)
+        if not c.armed:
+            return Result.ACCEPTED  # PX4 accepts it on the ground; nothing flies
+        legs = [Leg(speed=p[0])] if math.isfinite(p[0]) and p[0] > 0 else []
+        legs.append(Leg((x, y, z)))
+        return c.fly_route(Mode.AUTO_LOITER, legs, self.estimated())
 
     def _set_interval(self, msg_id_f: float, interval_us: float) -> Result:
         if not math.isfinite(msg_id_f) or int(msg_id_f) not in self._builders:
@@ -521,88 +685,107 @@ class MavlinkServer:
             raise ValueError("battery swap refused: armed")
         self.vehicle.swap_battery(soc)
 
-    def _make_params(self) -> list[Param]:
+    def _set_obl_action(self, value: float) -> None:
+        if int(value) != value or int(value) not in OFFBOARD_LOSS_ACTIONS:
+            raise ValueError(f"allowed {sorted(OFFBOARD_LOSS_ACTIONS)}")
+        self._set_autopilot(offboard_loss_action=int(value))
+
+    def _set_autopilot(self, **kw: Any) -> None:
+        self.commander.config = replace(self.commander.config, **kw)
+
+    def _autopilot_param(self, name: str, key: str, lo: float, hi: float) -> Param:
+        """A PX4 REAL32 parameter backed by the emulator's AutopilotConfig field ``key``."""
         c = self.commander
-
-        def set_autopilot(**kw: Any) -> None:
-            c.config = replace(c.config, **kw)
-
-        return [
-            Param(
-                "SIM_PAYLOAD_KG",
-                lambda: self.vehicle.payload,
-                self.vehicle.set_payload,
-                -0.5 * self.vehicle.cfg.body.mass,
-                5.0 * self.vehicle.cfg.body.mass,
-            ),
-            Param(
-                "SIM_BAT_SOC",
-                lambda: self.vehicle.truth().soc,
-                self._swap_battery,
-                0.0,
-                1.0,
-            ),
-            Param(
-                "COM_OF_LOSS_T",
-                lambda: c.config.offboard_loss_timeout,
-                lambda v: set_autopilot(offboard_loss_timeout=v),
-                0.1,
-                60.0,
-            ),
-            Param(
-                "MIS_TAKEOFF_ALT",
-                lambda: c.config.takeoff_altitude,
-                lambda v: set_autopilot(takeoff_altitude=v),
-                0.2,
-                100.0,
-            ),
-            Param(
-                "MPC_LAND_SPEED",
-                lambda: c.config.land_speed,
-                lambda v: set_autopilot(land_speed=v),
-                0.1,
-                5.0,
-            ),
-            Param("SIM_LOCKSTEP", lambda: 1.0 if self.lockstep else 0.0, None, 0.0, 1.0),
-        ]
-
-    def _send_param(self, index: int, client: Client) -> None:
-        param = self.params[index]
-        self.transport.send(
-            M.MAVLink_param_value_message(
-                param.name.encode(),
-                float(param.get()),
-                M.MAV_PARAM_TYPE_REAL32,
-                len(self.params),
-                index,
-            ),
-            to=client.address,
+        return Param(
+            name,
+            M.MAV_PARAM_TYPE_REAL32,
+            lambda: float(getattr(c.config, key)),
+            lambda v: self._set_autopilot(**{key: v}),
+            lo,
+            hi,
         )
 
-    def _find_param(self, name: str, index: int) -> int | None:
-        for i, param in enumerate(self.params):
-            if param.name == name:
-                return i
-        return index if 0 <= index < len(self.params) and not name else None
+    def _make_params(self) -> ParamTable:
+        c, body_mass = self.commander, self.vehicle.cfg.body.mass
+        real, int32 = M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_INT32
+        px4 = [
+            self._autopilot_param("COM_OF_LOSS_T", "offboard_loss_timeout", 0.1, 60.0),
+            self._autopilot_param("MIS_TAKEOFF_ALT", "takeoff_altitude", 0.2, 100.0),
+            self._autopilot_param("MPC_LAND_SPEED", "land_speed", 0.1, 5.0),
+            self._autopilot_param("RTL_RETURN_ALT", "rtl_return_alt", 0.0, 500.0),
+            self._autopilot_param("MPC_XY_CRUISE", "cruise_speed", 0.5, 20.0),
+            self._autopilot_param("NAV_ACC_RAD", "acceptance_radius", 0.05, 200.0),
+            Param(
+                "COM_OBL_RC_ACT",
+                int32,
+                lambda: float(c.config.offboard_loss_action),
+                self._set_obl_action,
+            ),
+            Param("MAV_SYS_ID", int32, lambda: float(self.system_id), None),
+            Param(  # SIH's vehicle mass: the emulator's body plus payload
+                "SIH_MASS",
+                real,
+                lambda: self.vehicle.total_mass,
+                lambda v: self.vehicle.set_payload(v - body_mass),
+                0.5 * body_mass,
+                6.0 * body_mass,
+            ),
+        ]
+        own = [
+            Param(
+                "SIM_PAYLOAD_KG",
+                real,
+                lambda: self.vehicle.payload,
+                self.vehicle.set_payload,
+                -0.5 * body_mass,
+                5.0 * body_mass,
+            ),
+            Param("SIM_BAT_SOC", real, lambda: self.vehicle.truth().soc, self._swap_battery, 0, 1),
+            Param("SIM_LOCKSTEP", real, lambda: 1.0 if self.lockstep else 0.0, None),
+        ]
+        return ParamTable(own, {p.name: p for p in px4})
+
+    def _on_param_list(self, client: Client, msg: mavlink.MAVLink_message) -> None:
+        """Queue the whole list for ``client``; :meth:`send_due_streams` paces it out."""
+        if msg.target_system in (0, self.system_id):
+            self._param_queue[client.address] = 0
+
+    def _send_param_batches(self) -> None:
+        """PARAMS_PER_STEP values to each client fetching the list (PX4 paces its list too:
+        sent at once, several hundred datagrams overflow a receiver's socket buffer), then
+        ``_HASH_CHECK``."""
+        for address, start in list(self._param_queue.items()):
+            end = min(start + PARAMS_PER_STEP, len(self.params))
+            for index in range(start, end):
+                self.transport.send(self.params.value_message(index), to=address)
+            if end == len(self.params):
+                self.transport.send(self.params.hash_message(), to=address)
+                del self._param_queue[address]
+            else:
+                self._param_queue[address] = end
 
     def _on_param_read(self, client: Client, msg: mavlink.MAVLink_message) -> None:
         if msg.target_system not in (0, self.system_id):
             return
         name = _param_name(msg.param_id)
-        index = self._find_param(name, int(msg.param_index) if not name else -1)
+        if name == HASH_NAME:
+            self.transport.send(self.params.hash_message(), to=client.address)
+            return
+        index = self.params.find(name, int(msg.param_index))
         if index is not None:
-            self._send_param(index, client)
+            self.transport.send(self.params.value_message(index), to=client.address)
 
     def _on_param_set(self, client: Client, msg: mavlink.MAVLink_message) -> None:
         if msg.target_system not in (0, self.system_id):
             return
         name = _param_name(msg.param_id)
-        index = self._find_param(name, -1)
+        index = self.params.find(name, -1) if name else None
         if index is None:
             self.statustext(Severity.ERROR, f"Unknown parameter {name[:24]}")
             self.flush_events()
             return
-        param, value = self.params[index], float(msg.param_value)
+        param = self.params.params[index]
+        value = from_wire(param.kind, float(msg.param_value), int(msg.param_type))
         if param.set is None or not (math.isfinite(value) and param.lo <= value <= param.hi):
             self.statustext(Severity.ERROR, f"{name} rejected: range [{param.lo:g}, {param.hi:g}]")
         else:
@@ -612,7 +795,8 @@ class MavlinkServer:
                 self.statustext(Severity.ERROR, f"{name} rejected: {exc}"[:50])
             else:
                 self.statustext(Severity.INFO, f"{name} set to {value:g}")
-        self._send_param(index, client)
+        # the new (or kept) value to every client, as PX4 broadcasts it
+        self.transport.send(self.params.value_message(index))
         self.flush_events()
 
 

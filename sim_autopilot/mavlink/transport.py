@@ -1,11 +1,13 @@
 """UDP transport of the emulator: one socket, many clients, a MAVLink parser per client.
 
-Replies go to the address each client spoke from; streams go to every client that sent an
-accepted frame in the last ``CLIENT_EXPIRY_S`` seconds of wall time. Each datagram is parsed on
-its own: a truncated frame at its end is dropped, never joined to the next one. Nothing that
-arrives raises: a frame that fails (garbage, bad CRC, wrong length, unknown message id, bad
-incompat flags, and with signing on: unsigned, badly signed, replayed or stale, see
-:mod:`.signing`) is dropped and counted by reason, per client and in total
+Replies go to the address each client spoke from; streams go to every client that has sent an
+accepted frame, however long ago (PX4 keeps streaming to a silent ground station); only when
+``MAX_CLIENTS`` are known are those silent for ``CLIENT_EXPIRY_S`` forgotten. Each client has
+its own MAVLink sequence counter, so that none of them counts the others' packets as lost.
+Each datagram is parsed on its own: a truncated frame at its end is dropped, never joined to
+the next one. Nothing that arrives raises: a frame that fails (garbage, bad CRC, wrong length,
+unknown message id, bad incompat flags, and with signing on: unsigned, badly signed, replayed
+or stale, see :mod:`.signing`) is dropped and counted by reason, per client and in total
 (:data:`REJECT_REASONS` plus the server's value checks).
 
 Optional link faults (:mod:`.faults`) act on datagrams in both directions, on the emulator's
@@ -96,6 +98,7 @@ class Client:
     rejected: int = 0
     received: int = 0
     datagrams: int = 0
+    seq: int = 0  # the next MAVLink sequence number sent to it
     by_reason: dict[str, int] = field(default_factory=dict)
 
     def summary(self) -> dict[str, object]:
@@ -337,29 +340,28 @@ class UdpTransport:
     # --- sending ------------------------------------------------------------------------
 
     def active_clients(self) -> list[Client]:
-        """Clients with an accepted frame in the last CLIENT_EXPIRY_S (and a fixed udpout
-        peer, always): a sender of garbage or of unsigned frames gets no streams."""
-        now = time.monotonic()
-        return [
-            c
-            for a, c in self.clients.items()
-            if a == self._fixed_peer or (c.received > 0 and now - c.last_seen < CLIENT_EXPIRY_S)
-        ]
+        """Clients that have sent an accepted frame (and a fixed udpout peer, always): a sender
+        of garbage or of unsigned frames only gets no streams."""
+        return [c for a, c in self.clients.items() if a == self._fixed_peer or c.received > 0]
 
     def send(
         self, msg: mavlink.MAVLink_message, to: Address | None = None, resend: bool = False
     ) -> None:
-        """Encode ``msg`` once (signed when signing is on) and send it to ``to``, or to every
-        active client. ``resend``: a repetition caused by a wall-clock timeout (link faults
-        draw its fate from a separate domain, see :mod:`.faults`)."""
+        """Encode ``msg`` (signed when signing is on) with each target's sequence number and
+        send it to ``to``, or to every active client. ``resend``: a repetition caused by a
+        wall-clock timeout (link faults draw its fate from a separate domain, see
+        :mod:`.faults`)."""
         if self._sock is None:
             return
-        if self.signing is not None:
-            self.signing.before_send()
-        data = msg.pack(self.encoder)
-        self.encoder.seq = (self.encoder.seq + 1) % 256
         targets = [to] if to is not None else [c.address for c in self.active_clients()]
         for address in targets:
+            client = self.clients.get(address)
+            self.encoder.seq = client.seq if client is not None else 0
+            if self.signing is not None:
+                self.signing.before_send()
+            data = msg.pack(self.encoder)
+            if client is not None:
+                client.seq = (client.seq + 1) % 256
             if self.faults is None:
                 self._sendto(data, address)
             else:
