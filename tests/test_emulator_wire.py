@@ -396,11 +396,18 @@ def test_arm_on_the_ground_is_accepted_and_shows_in_the_heartbeat(client: WireCl
     )
 
 
-def test_takeoff_while_disarmed_is_refused_with_a_reason(client: WireClient) -> None:
-    since = len(client.log)
+def test_takeoff_while_disarmed_selects_takeoff_and_arming_climbs(client: WireClient) -> None:
+    """PX4 v1.16 SIH ACKs NAV_TAKEOFF while disarmed with ACCEPTED (Takeoff mode); arming in
+    Takeoff mode starts the climb to MIS_TAKEOFF_ALT."""
     ack = client.command(M.MAV_CMD_NAV_TAKEOFF)
-    assert ack.msg.result == M.MAV_RESULT_TEMPORARILY_REJECTED
-    client.step_until(text_contains("takeoff", "denied"), max_steps=2, since=since)
+    assert ack.msg.result == M.MAV_RESULT_ACCEPTED
+    hb = client.step_until(heartbeat_in(TAKEOFF), max_steps=25).msg
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert -client.latest("LOCAL_POSITION_NED").z < 0.05
+    assert client.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).msg.result == 0
+    client.step_until(text_contains("takeoff complete"), max_steps=200)
+    client.steps(40)
+    assert -client.latest("LOCAL_POSITION_NED").z == pytest.approx(2.5, abs=0.1)
 
 
 def home_amsl(c: WireClient) -> float:
@@ -897,7 +904,7 @@ def test_param_request_list_sends_every_parameter(client: WireClient) -> None:
     client.open_step()
     since = len(client.log)
     client.mav.param_request_list_send(1, 1)
-    client.steps(4)  # paced: 8 values per physics step
+    client.steps(7)  # paced: 3 values per physics step
     values = [r for r in client.messages("PARAM_VALUE", since) if _pname(r.msg) != "_HASH_CHECK"]
     assert values
     count = values[0].msg.param_count

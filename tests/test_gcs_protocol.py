@@ -60,7 +60,7 @@ def upload(
     MISSION_ACK type."""
     c.request(
         lambda: c.mav.mission_count_send(1, 1, len(items), mission_type),
-        lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"),
+        lambda m: m.get_type() in ("MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"),
     )
     for seq, (frame, command, north, east, z) in enumerate(items):
         lat, lon = north_east_to_e7(north, east) if (north or east) else (0, 0)

@@ -19,7 +19,8 @@ docs/reliability.md "PX4 semantics"):
   NaN: MIS_TAKEOFF_ALT above home on the ground, above the vehicle in the air. A target not
   above the vehicle: "Already higher than takeoff altitude", accepted, no climb (on the
   ground it sits in Takeoff until the preflight auto-disarm).
-- Home is set at arming (the estimated position).
+- Home is set at arming (the estimated position). NAV_TAKEOFF while disarmed is accepted and
+  selects Takeoff mode; arming in Takeoff mode starts the climb (PX4 SIH ACKed it ACCEPTED).
 - State of charge below ``soc_critical`` -> Land (COM_LOW_BAT_ACT), once per flight.
 - Auto-disarm 2 s after landing (COM_DISARM_LAND; after Land, Takeoff or Return the mode
   becomes Hold) and 10 s after arming without taking off (COM_DISARM_PRFLT; mode kept).
@@ -119,6 +120,7 @@ class Commander:
         self._target = (0.0, 0.0, 0.0)
         self._target_yaw = 0.0
         self._climb = False  # Takeoff: a climb is under way
+        self._pending_takeoff: float | None = None  # asked for while disarmed [m, up]
         self._ramp_z = 0.0  # height setpoint moving at the climb / descent rate [m, up]
         self._armed_at = 0.0
         self._landed_since: float | None = None
@@ -183,6 +185,9 @@ class Commander:
         self._set_hold_target(state)
         self.set_home(state)
         self._say(Severity.INFO, "Armed by external command")
+        if self.mode is Mode.AUTO_TAKEOFF:  # armed in Takeoff: climb (NaN: MIS_TAKEOFF_ALT)
+            pending, self._pending_takeoff = self._pending_takeoff, None
+            self.takeoff(t, state, math.nan if pending is None else pending)
         return Result.ACCEPTED
 
     def disarm(self, state: EstimatedState, force: bool = False) -> Result:
@@ -215,9 +220,11 @@ class Commander:
     def takeoff(self, t: float, state: EstimatedState, altitude: float) -> Result:
         """MAV_CMD_NAV_TAKEOFF to ``altitude`` [m, ENU up in the local frame]; NaN:
         MIS_TAKEOFF_ALT above home (on the ground) or above the vehicle (in the air)."""
-        if not self.armed:
-            self._say(Severity.CRITICAL, "Takeoff denied: disarmed")
-            return Result.TEMPORARILY_REJECTED
+        if not self.armed:  # PX4: accepted, Takeoff mode; the climb starts at arming
+            self._enter(Mode.AUTO_TAKEOFF, state)
+            self._climb = False
+            self._pending_takeoff = altitude
+            return Result.ACCEPTED
         if not math.isfinite(altitude):
             base = self.home[2] if state.landed else state.p[2]
             altitude = base + self.config.takeoff_altitude

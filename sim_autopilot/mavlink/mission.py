@@ -3,7 +3,8 @@
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT (MISSION_REQUEST) ->
   MISSION_ITEM_INT (MISSION_ITEM); a request beyond the list -> MISSION_ACK
   MAV_MISSION_INVALID_SEQUENCE.
-- Upload: MISSION_COUNT -> MISSION_REQUEST_INT for each item in turn -> MISSION_ACK; count 0
+- Upload: MISSION_COUNT -> MISSION_REQUEST_INT (MISSION_REQUEST until the client has used the
+  int protocol, as PX4) for each item in turn -> MISSION_ACK; count 0
   clears the list. Items out of turn are ignored (the client re-sends on its timeout, as with
   PX4). Rejected items end the upload with PX4's MISSION_ACK codes: MAV_MISSION_UNSUPPORTED_FRAME
   (2), MAV_MISSION_UNSUPPORTED (3, a command the emulator cannot fly), MAV_MISSION_INVALID_PARAM5_X
@@ -117,6 +118,9 @@ class MissionService:
         self.current = 0
         self.done = False  # the mission has been flown to its end
         self.upload: Upload | None = None
+        # PX4 requests upload items with MISSION_REQUEST until the client has used the int
+        # protocol (MISSION_REQUEST_INT or MISSION_ITEM_INT), MISSION_REQUEST_INT afterwards
+        self.int_mode = False
 
     # --- download --------------------------------------------------------------------------
 
@@ -127,6 +131,7 @@ class MissionService:
 
     def on_request(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         to, send = peer.to, peer.send
+        self.int_mode = msg.get_type() == "MISSION_REQUEST_INT"
         mission_type, seq = int(msg.mission_type), int(msg.seq)
         items = self.lists.get(mission_type)
         if items is None or not 0 <= seq < len(items):
@@ -163,7 +168,7 @@ class MissionService:
             send(M.MAVLink_mission_ack_message(*to, M.MAV_MISSION_ACCEPTED, mission_type))
             return
         self.upload = Upload(peer.address, mission_type, count, [])
-        send(M.MAVLink_mission_request_int_message(*to, 0, mission_type))
+        send(self._request(to, 0, mission_type))
 
     def on_item(self, msg: mavlink.MAVLink_message, peer: Peer) -> None:
         to, send = peer.to, peer.send
@@ -178,12 +183,18 @@ class MissionService:
             send(M.MAVLink_mission_ack_message(*to, error, up.mission_type))
             return
         up.items.append(_item(msg))
+        self.int_mode = msg.get_type() == "MISSION_ITEM_INT"
         if len(up.items) < up.count:
-            send(M.MAVLink_mission_request_int_message(*to, len(up.items), up.mission_type))
+            send(self._request(to, len(up.items), up.mission_type))
             return
         self.upload = None
         self._store(up.mission_type, up.items)
         send(M.MAVLink_mission_ack_message(*to, M.MAV_MISSION_ACCEPTED, up.mission_type))
+
+    def _request(self, to: tuple[int, int], seq: int, mission_type: int) -> mavlink.MAVLink_message:
+        if self.int_mode:
+            return M.MAVLink_mission_request_int_message(*to, seq, mission_type)
+        return M.MAVLink_mission_request_message(*to, seq, mission_type)
 
     def on_clear(self, mission_type: int, peer: Peer) -> None:
         to, send = peer.to, peer.send

@@ -90,7 +90,8 @@ CAPABILITIES = (
 )
 PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0, official
 MAVLINK_VERSION = (200, 100, 200)  # PROTOCOL_VERSION: version, min, max
-PARAMS_PER_STEP = 8  # parameter-list values per physics step (3200/s at 400 Hz)
+# parameter-list values per physics step: 1200/s at 400 Hz (PX4 SITL sent its 903 in 0.92 s)
+PARAMS_PER_STEP = 3
 UNIX_EPOCH_US = 1_767_225_600_000_000  # SYSTEM_TIME at boot: 2026-01-01 UTC (deterministic)
 INVALID_SETPOINT = "invalid setpoint values"
 EMPTY_SETPOINT = "setpoint carries nothing"
