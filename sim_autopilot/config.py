@@ -259,6 +259,16 @@ class VoltageDependence:
 
 
 @dataclass(frozen=True, slots=True)
+class AttitudeResponse:
+    """Second-order roll and pitch loop ``y'' = omega_n^2 (target - y) - 2 zeta omega_n y'``
+    in place of the first-order lag (the truth's tau is then unused)."""
+
+    enabled: bool = False
+    natural_frequency: float = bounded(2.0, 200.0, "rad/s", 15.0)
+    damping: float = bounded(0.1, 3.0, "", 0.7)
+
+
+@dataclass(frozen=True, slots=True)
 class EffectsConfig:
     """The catalog of physical discrepancy effects (sim_autopilot/physics/effects.py)."""
 
@@ -269,6 +279,7 @@ class EffectsConfig:
     rate_limit: RateLimit = field(default_factory=RateLimit)
     thrust_curve: ThrustCurve = field(default_factory=ThrustCurve)
     voltage_dependence: VoltageDependence = field(default_factory=VoltageDependence)
+    attitude_response: AttitudeResponse = field(default_factory=AttitudeResponse)
 
 
 @dataclass(frozen=True, slots=True)

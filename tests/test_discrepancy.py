@@ -36,6 +36,7 @@ from sysid.discrepancy.bank import Case, make_case, score
 from sysid.discrepancy.cli import main as cli_main
 from sysid.discrepancy.cli import parse_log_arg
 from sysid.discrepancy.data import PrepOptions, prepare
+from sysid.discrepancy.diagnose import DiagnoseOptions
 from sysid.discrepancy.fitting import Evaluator
 from sysid.discrepancy.model import (
     _limited_step,
@@ -59,6 +60,8 @@ VEHICLE_PATH = ROOT / "config" / "vehicle" / "hovergames_sim.toml"
 VEHICLE = load_vehicle(VEHICLE_PATH)
 TAU = 0.5 * (VEHICLE.attitude.tau_roll + VEHICLE.attitude.tau_pitch)
 SHORT = 30.0  # [s] flights of the fast tests
+GRID = DiagnoseOptions(prep=PrepOptions(timing="grid"))
+"""The synthetic flights change their commands at the log's instants (exact timing)."""
 
 
 @functools.cache
@@ -192,7 +195,9 @@ def clean_case() -> Case:
 
 
 def test_clean_data_give_none(clean_case: Case) -> None:
-    d = diagnose(VEHICLE, clean_case.train, clean_case.validate, holdout=clean_case.holdout)
+    d = diagnose(
+        VEHICLE, clean_case.train, clean_case.validate, holdout=clean_case.holdout, options=GRID
+    )
     assert d.verdict == "none", [(f.effect, f.parameters) for f in d.findings]
     assert not d.untestable, d.untestable  # the flights excite every cause
     for chans in d.fit.values():
@@ -204,7 +209,7 @@ def test_clean_data_give_none(clean_case: Case) -> None:
 def test_hidden_effect_is_named_with_its_parameter_and_a_gain(seed: int) -> None:
     effect = CAUSE_NAMES[seed % len(CAUSE_NAMES)]
     case = _case(effect, seed)
-    d = diagnose(VEHICLE, case.train, case.validate, holdout=case.holdout)
+    d = diagnose(VEHICLE, case.train, case.validate, holdout=case.holdout, options=GRID)
     assert d.verdict == "discrepancy" and d.findings[0].effect == effect, (
         effect,
         [(f.effect, f.parameters) for f in d.findings],
@@ -220,17 +225,17 @@ def test_hidden_effect_is_named_with_its_parameter_and_a_gain(seed: int) -> None
 
 def test_holdout_logs_do_not_change_the_selection(clean_case: Case) -> None:
     case = _case("thrust_lag", 8)
-    a = diagnose(VEHICLE, case.train, case.validate)
+    a = diagnose(VEHICLE, case.train, case.validate, options=GRID)
     # a held-out log with a very different vehicle: only the final fit table may change
-    b = diagnose(VEHICLE, case.train, case.validate, holdout=clean_case.holdout)
+    b = diagnose(VEHICLE, case.train, case.validate, holdout=clean_case.holdout, options=GRID)
     assert [f.effect for f in a.findings] == [f.effect for f in b.findings]
     assert a.findings[0].parameters == b.findings[0].parameters
     assert "holdout" in b.fit and "holdout" not in a.fit
 
 
 def test_same_inputs_same_diagnosis(clean_case: Case) -> None:
-    a = diagnose(VEHICLE, clean_case.train[:2], clean_case.validate)
-    b = diagnose(VEHICLE, clean_case.train[:2], clean_case.validate)
+    a = diagnose(VEHICLE, clean_case.train[:2], clean_case.validate, options=GRID)
+    b = diagnose(VEHICLE, clean_case.train[:2], clean_case.validate, options=GRID)
     assert a.verdict == b.verdict and a.fit == b.fit
 
 
@@ -246,7 +251,7 @@ def _edit(log: FlightLog, **cols: np.ndarray | float) -> FlightLog:
 
 def test_too_short_logs_test_nothing_and_say_why(clean_case: Case) -> None:
     short = [LogInput(i.name, i.log.between(0.0, 3.0)) for i in clean_case.train]
-    d = diagnose(VEHICLE, short, clean_case.validate)
+    d = diagnose(VEHICLE, short, clean_case.validate, options=GRID)
     assert d.verdict == "none" and not d.findings
     assert {e for e, _ in d.untestable} == set(CAUSE_NAMES)
     assert all("too short" in why for _, why in d.untestable)
@@ -261,7 +266,7 @@ def test_missing_and_unexcited_channels_name_the_causes(clean_case: Case) -> Non
         log = _edit(i.log, roll_cmd=0.0, voltage=16.0)
         log = FlightLog({**log.to_dict(), "az": az})
         tr.append(LogInput(i.name, log, defaulted=("vx", "vy", "vz", "voltage")))
-    d = diagnose(VEHICLE, tr, clean_case.validate)
+    d = diagnose(VEHICLE, tr, clean_case.validate, options=GRID)
     why = dict(d.untestable)
     assert "attitude_gain" not in why  # still tested, on pitch
     assert any("tested on pitch only" in n and "roll_cmd constant" in n for n in d.notes)
@@ -271,7 +276,7 @@ def test_missing_and_unexcited_channels_name_the_causes(clean_case: Case) -> Non
     assert "thrust_lag" not in why and "thrust_scale" not in why  # vertical channel from az
     # no velocity and no acceleration: the translational model has no output at all
     bare = [LogInput(i.name, i.log, defaulted=("vx", "vy", "vz")) for i in clean_case.train]
-    why = dict(diagnose(VEHICLE, bare, clean_case.validate).untestable)
+    why = dict(diagnose(VEHICLE, bare, clean_case.validate, options=GRID).untestable)
     assert all("no velocity and no acceleration" in why[c] for c in ("thrust_scale", "wind"))
 
 
@@ -297,7 +302,8 @@ def test_cli_writes_report_and_a_loadable_extended_simulation(tmp_path: Path) ->
     out = tmp_path / "out"
     rc = cli_main(
         ["-q", "diagnose", "--vehicle", str(VEHICLE_PATH), "--train", *paths["train"],
-         "--validate", *paths["validate"], "--holdout", *paths["holdout"], "--out", str(out)]
+         "--validate", *paths["validate"], "--holdout", *paths["holdout"], "--out", str(out),
+         "--timing", "grid"]
     )  # fmt: skip
     assert rc == 0
     rep = json.loads((out / "report.json").read_text())

@@ -97,15 +97,13 @@ def test_full_stack_flights_with_an_attitude_bias(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-@pytest.mark.xfail(
-    strict=True,
-    reason="full-stack recordings: 20 Hz setpoints sit on the 50 Hz log grid up to 10 ms late "
-    "and the recorded velocity lags the attitude by about one 50 Hz sample (estimated and "
-    "removed, not exactly): diagnose names delay (-3 ms) and a linear_drag off by ~15 %",
-)
 def test_full_stack_clean_flights_give_none(tmp_path: Path) -> None:
+    # 20 Hz setpoints held on the 50 Hz log grid: the change instants are reconstructed, a
+    # constant timing offset below one sample is not reported, nor a statistically
+    # significant but practically nil drag change
     emu = _emulator_with(tmp_path, "")
     train = [_fly(emu, "roll", 1, tmp_path / "r1"), _fly(emu, "pitch", 2, tmp_path / "p2")]
     val = [_fly(emu, "roll", 3, tmp_path / "r3")]
     rep = _diagnose(tmp_path, train, val)
     assert rep["verdict"] == "none", rep["findings"]
+    assert any("20.00 Hz controller clock" in n for n in rep["notes"]), rep["notes"]

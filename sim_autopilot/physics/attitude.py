@@ -12,7 +12,8 @@ with the default 400 Hz step the thesis' 0.08 s is exactly 32 steps.
 
 Effects that act here (sim_autopilot/physics/effects.py): ``attitude_bias`` adds a constant to
 the attained roll and pitch (the lag's target becomes ``k phi_d + bias``); ``rate_limit``
-bounds ``|phidot|`` and ``|thetadot|``.
+bounds ``|phidot|`` and ``|thetadot|``; ``attitude_response`` replaces the first-order lag by a
+second-order loop (natural frequency, damping) towards the same target.
 
 On the ground the airframe sits level on its legs: roll and pitch are held at 0 and yaw does
 not turn; the delay line still records the commands.
@@ -49,6 +50,11 @@ class AttitudeLoop:
         "_max_step",
         "_offset_pitch",
         "_offset_roll",
+        "_second",
+        "_target_pitch",
+        "_target_roll",
+        "_v_pitch",
+        "_v_roll",
         "pitch",
         "pitch_rate",
         "roll",
@@ -82,6 +88,14 @@ class AttitudeLoop:
         self._offset_pitch = bias_pitch * (1.0 - self._decay_pitch)
         rl = effects.rate_limit
         self._max_step = fx.rate_limit_step(rl.max_rate, dt) if rl.enabled else math.inf
+        ar = effects.attitude_response
+        self._second = (
+            fx.second_order_step(ar.natural_frequency, ar.damping, dt) if ar.enabled else None
+        )
+        self._target_roll = (cfg.k_roll, bias_roll)
+        self._target_pitch = (cfg.k_pitch, bias_pitch)
+        self._v_roll = 0.0
+        self._v_pitch = 0.0
         self.roll = 0.0
         self.pitch = 0.0
         self.yaw = wrap_angle(yaw)
@@ -98,6 +112,7 @@ class AttitudeLoop:
         """Set roll and pitch to 0 and all rates to 0 (the airframe stands on the ground)."""
         self.roll = self.pitch = 0.0
         self.roll_rate = self.pitch_rate = self.yaw_rate = 0.0
+        self._v_roll = self._v_pitch = 0.0
 
     def step(self, roll_cmd: float, pitch_cmd: float, yaw_rate_cmd: float, grounded: bool) -> None:
         """Advance one step with commands held over it; ``grounded`` holds the airframe level."""
@@ -117,6 +132,10 @@ class AttitudeLoop:
             self.roll_rate = self.pitch_rate = self.yaw_rate = 0.0
             self.roll = 0.0
             self.pitch = 0.0
+            self._v_roll = self._v_pitch = 0.0
+            return
+        if self._second is not None:
+            self._second_order(self._second, roll_d, pitch_d, yaw_rate_cmd)
             return
         roll = self.roll
         pitch = self.pitch
@@ -139,10 +158,46 @@ class AttitudeLoop:
         self.pitch = pitch + d_pitch
         self.roll_rate = d_roll / dt
         self.pitch_rate = d_pitch / dt
+        self._turn(yaw_rate_cmd)
+
+    def _turn(self, yaw_rate_cmd: float) -> None:
+        """Yaw integrates the commanded rate over one step (wrapped to (-pi, pi])."""
         self.yaw_rate = yaw_rate_cmd
-        yaw = self.yaw + yaw_rate_cmd * dt
+        yaw = self.yaw + yaw_rate_cmd * self._dt
         if yaw > math.pi:
             yaw -= math.tau
         elif yaw <= -math.pi:
             yaw += math.tau
         self.yaw = yaw
+
+    def _second_order(
+        self,
+        step: tuple[tuple[float, float, float], tuple[float, float, float]],
+        roll_d: float,
+        pitch_d: float,
+        yaw_rate_cmd: float,
+    ) -> None:
+        """One exact step of the second-order loop (``attitude_response``), rate clipped."""
+        lim = self._max_step / self._dt
+        dt = self._dt
+        k, b = self._target_roll
+        y = self.roll
+        self.roll, self._v_roll = _advance(step, y, self._v_roll, k * roll_d + b, lim)
+        self.roll_rate = (self.roll - y) / dt
+        k, b = self._target_pitch
+        y = self.pitch
+        self.pitch, self._v_pitch = _advance(step, y, self._v_pitch, k * pitch_d + b, lim)
+        self.pitch_rate = (self.pitch - y) / dt
+        self._turn(yaw_rate_cmd)
+
+
+def _advance(
+    step: tuple[tuple[float, float, float], tuple[float, float, float]],
+    y: float,
+    v: float,
+    u: float,
+    lim: float,
+) -> tuple[float, float]:
+    """(angle, rate) after one exact second-order step towards ``u``, rate clipped to lim."""
+    (p11, p12, g1), (p21, p22, g2) = step
+    return p11 * y + p12 * v + g1 * u, max(-lim, min(lim, p21 * y + p22 * v + g2 * u))

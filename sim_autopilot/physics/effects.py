@@ -24,6 +24,13 @@ value at which, switched on, it changes nothing, listed below; the tests hold bo
   suggest exponent 2; matched to the thesis' b_T at hover it is
   ``-b_T U_ref / (a_T g) = 2.05`` (:func:`equivalent_voltage_exponent`). Null: exponent 0 when
   the truth's b_T is 0 (the map then has no voltage term, either way).
+- ``attitude_response``: roll and pitch follow a second-order loop
+  ``y'' = omega_n^2 (k phi_d + bias - y) - 2 zeta omega_n y'`` (natural frequency omega_n
+  [rad/s], damping zeta) after the same delay, in place of the first-order lag, advanced
+  exactly for a command held over the step (:func:`second_order_step`); with ``rate_limit``
+  the rate ``y'`` is clipped after each step. A real PX4's attitude loop (P on the angle
+  feeding a PID on the rate) is of this kind. Null: none at finite omega_n (as omega_n grows
+  with ``2 zeta / omega_n = tau`` held, it tends to the first-order lag).
 
 The functions are plain-float helpers the vehicle calls per physics step only for the
 effects that are on.
@@ -46,6 +53,7 @@ def enabled_effects(effects: EffectsConfig) -> tuple[str, ...]:
         "rate_limit",
         "thrust_curve",
         "voltage_dependence",
+        "attitude_response",
     )
     return tuple(n for n in names if getattr(effects, n).enabled)
 
@@ -100,3 +108,53 @@ def equivalent_voltage_exponent(thrust: ThrustTruth, T_d: float = 9.81) -> float
     """The exponent of ``voltage_dependence`` whose slope dT_d/dU at ``U_ref`` equals the linear
     map's ``-b_T / a_T`` at thrust acceleration ``T_d`` [m/s^2] (hover by default)."""
     return -thrust.b_T * thrust.U_ref / (thrust.a_T * T_d)
+
+
+Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+
+
+def _mat_mul(a: Matrix3, b: Matrix3) -> Matrix3:
+    return tuple(  # type: ignore[return-value]
+        tuple(sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)) for i in range(3)
+    )
+
+
+def _expm3(m: Matrix3) -> Matrix3:
+    """``exp(m)`` of a 3 x 3 matrix: scaling and squaring of a 20-term Taylor series."""
+    norm = max(sum(abs(x) for x in row) for row in m)
+    sq = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
+    scale = 0.5**sq
+    a = tuple(tuple(x * scale for x in row) for row in m)
+    eye: Matrix3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    out = [list(r) for r in eye]
+    term: Matrix3 = eye
+    for n in range(1, 21):
+        term = _mat_mul(term, a)  # type: ignore[arg-type]
+        term = tuple(tuple(x / n for x in row) for row in term)  # type: ignore[assignment]
+        for i in range(3):
+            for j in range(3):
+                out[i][j] += term[i][j]
+    res: Matrix3 = tuple(tuple(r) for r in out)  # type: ignore[assignment]
+    for _ in range(sq):
+        res = _mat_mul(res, res)
+    return res
+
+
+def second_order_step(
+    omega_n: float, zeta: float, dt: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """One exact step ``dt`` [s] of ``y'' = omega_n^2 (u - y) - 2 zeta omega_n y'`` with ``u``
+    held: rows ``(Phi_11, Phi_12, Gamma_1)``, ``(Phi_21, Phi_22, Gamma_2)`` so that
+    ``y+ = Phi_11 y + Phi_12 y' + Gamma_1 u`` and ``y'+ = Phi_21 y + Phi_22 y' + Gamma_2 u``."""
+    if omega_n <= 0.0 or zeta <= 0.0 or dt <= 0.0:
+        raise ValueError(
+            f"omega_n = {omega_n!r} rad/s, zeta = {zeta!r}, dt = {dt!r} s: all must be > 0"
+        )
+    w2 = omega_n * omega_n
+    m: Matrix3 = (
+        (0.0, dt, 0.0),
+        (-w2 * dt, -2.0 * zeta * omega_n * dt, w2 * dt),
+        (0.0, 0.0, 0.0),
+    )
+    e = _expm3(m)
+    return (e[0][0], e[0][1], e[0][2]), (e[1][0], e[1][1], e[1][2])

@@ -526,9 +526,8 @@ def run_case(effect: str, seed: int, k: float) -> Outcome:
     vehicle = load_vehicle(VEHICLE)
     case = make_case(effect, seed, k, vehicle)
     t0 = time.perf_counter()
-    d = diagnose(
-        vehicle, case.train, case.validate, holdout=case.holdout, options=DiagnoseOptions(seed=seed)
-    )
+    opts = DiagnoseOptions(seed=seed, prep=PrepOptions(timing="grid"))  # commands on the grid
+    d = diagnose(vehicle, case.train, case.validate, holdout=case.holdout, options=opts)
     return score(case, d, time.perf_counter() - t0)
 
 

@@ -26,7 +26,12 @@ structural effects (something the simulation does not have; null = effect off)
     ``payload_change``         a mass step delta_mass [kg] at an unknown time in each log;
     ``wind``                   a horizontal force that depends on the position: fitted here as
                                a smooth map (Gaussian radial basis) only to show it; model it
-                               with the GP disturbance map (companion.gp).
+                               with the GP disturbance map (companion.gp);
+    ``attitude_response``      the attitude loop is second order: ``c y'' + tau y' + y = k u``
+                               with ``c = 1 / omega_n^2`` [s^2] (null 0: first order), fitted
+                               with the time constants ``tau = 2 zeta / omega_n`` (plus the
+                               delay, a parameter of its own); reported as natural frequency
+                               omega_n [rad/s] and damping zeta.
 
 The definitions of the structural effects are those of the emulator
 (:mod:`sim_autopilot.physics.effects`), so that a finding can be written into an emulator file.
@@ -41,6 +46,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 Kind = Literal["parameter", "structural"]
+Transform = Literal["identity", "sqrt", "inverse", "rsqrt"]
 Group = Literal["attitude", "acc"]
 """Which sub-model a cause belongs to: the attitude loop (roll and pitch channels, free-run
 replay) or the translational dynamics (acceleration channels, one-step prediction)."""
@@ -64,6 +70,7 @@ STRUCTURAL_CAUSES: tuple[str, ...] = (
     "thrust_curve",
     "payload_change",
     "wind",
+    "attitude_response",
 )
 CAUSE_NAMES: tuple[str, ...] = PARAMETER_CAUSES + STRUCTURAL_CAUSES
 
@@ -76,7 +83,10 @@ class ParamSpec:
     ``upper`` physical bounds of the *model* parameter; ``transform`` how the reported value
     is made from the model value ("identity", "sqrt": the ground effect is fitted as R^2,
     "inverse": the rate limit is fitted as 1 / max_rate); ``axis`` roll/pitch for per-axis
-    parameters; ``relative`` bounds are multiples of the nominal value rather than absolute.
+    parameters; ``relative`` bounds are multiples of the nominal value rather than absolute;
+    ``timing``: a timing quantity (a delay, a lag), which must differ from the null by more
+    than the commands' timing resolution (:mod:`.timing`): a constant timing offset of the log
+    up to one sample looks the same.
     """
 
     key: str
@@ -84,14 +94,17 @@ class ParamSpec:
     unit: str
     lower: float
     upper: float
-    transform: Literal["identity", "sqrt", "inverse"] = "identity"
+    transform: Transform = "identity"
     axis: str | None = None
     relative: bool = False
+    timing: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class Cause:
-    """A candidate cause: its parameters, sub-model, channel, signature variable and meaning."""
+    """A candidate cause: its parameters, sub-model, channel, signature variable and meaning;
+    ``also_free`` model parameters fitted with it (not tested against a null: the time
+    constants a second-order response reinterprets)."""
 
     name: str
     kind: Kind
@@ -100,6 +113,7 @@ class Cause:
     channel: str
     signature: str
     explains: str
+    also_free: tuple[str, ...] = ()
 
     @property
     def n_params(self) -> int:
@@ -108,10 +122,12 @@ class Cause:
         return len(self.params)
 
 
-def _att(name: str, key: str, unit: str, lo: float, hi: float, rel: bool) -> tuple[ParamSpec, ...]:
-    return (
-        ParamSpec(f"{key}_roll", f"{name}_roll", unit, lo, hi, axis="roll", relative=rel),
-        ParamSpec(f"{key}_pitch", f"{name}_pitch", unit, lo, hi, axis="pitch", relative=rel),
+def _att(
+    name: str, key: str, unit: str, lo: float, hi: float, tr: Transform = "identity"
+) -> tuple[ParamSpec, ...]:
+    return tuple(
+        ParamSpec(f"{key}_{ax}", f"{name}_{ax}", unit, lo, hi, transform=tr, axis=ax)
+        for ax in ("roll", "pitch")
     )
 
 
@@ -122,7 +138,7 @@ CATALOG: dict[str, Cause] = {
             "delay",
             "parameter",
             "attitude",
-            (ParamSpec("delay", "delay", "s", 0.0, 0.4),),
+            (ParamSpec("delay", "delay", "s", 0.0, 0.4, timing=True),),
             "attitude",
             "model attitude rate",
             "roll/pitch residual proportional to the response rate, cross-correlated with the "
@@ -132,7 +148,7 @@ CATALOG: dict[str, Cause] = {
             "attitude_gain",
             "parameter",
             "attitude",
-            _att("k", "k", "-", 0.3, 2.0, False),
+            _att("k", "k", "-", 0.3, 2.0),
             "attitude",
             "commanded angle",
             "roll/pitch residual proportional to the commanded angle (steady-state error)",
@@ -141,7 +157,7 @@ CATALOG: dict[str, Cause] = {
             "attitude_time_constant",
             "parameter",
             "attitude",
-            _att("tau", "tau", "s", 0.005, 1.0, False),
+            _att("tau", "tau", "s", 0.005, 1.0),
             "attitude",
             "model attitude rate",
             "roll/pitch residual in the transients only (response too fast or too slow), none "
@@ -197,7 +213,7 @@ CATALOG: dict[str, Cause] = {
             "thrust_lag",
             "structural",
             "acc",
-            (ParamSpec("lag_tau", "tau", "s", 0.0, 1.0),),
+            (ParamSpec("lag_tau", "tau", "s", 0.0, 1.0, timing=True),),
             "acc_z",
             "thrust command rate",
             "vertical acceleration residual opposite to the rate of the thrust command (the "
@@ -225,7 +241,7 @@ CATALOG: dict[str, Cause] = {
             "attitude_bias",
             "structural",
             "attitude",
-            _att("bias", "bias", "rad", -0.3, 0.3, False),
+            _att("bias", "bias", "rad", -0.3, 0.3),
             "attitude",
             "constant",
             "constant roll/pitch residual (IMU misalignment or CG offset)",
@@ -254,7 +270,7 @@ CATALOG: dict[str, Cause] = {
             "payload_change",
             "structural",
             "acc",
-            (ParamSpec("dm", "delta_mass", "kg", -3.0, 3.0, relative=False),),
+            (ParamSpec("dm", "delta_mass", "kg", -0.5, 3.0, relative=True),),
             "acc_z",
             "time",
             "vertical acceleration residual that steps at one time in a log and stays "
@@ -269,6 +285,17 @@ CATALOG: dict[str, Cause] = {
             "position",
             "horizontal acceleration residual that depends on where the vehicle is, not on how "
             "it flies: a wind field (hand it over to the GP disturbance map)",
+        ),
+        Cause(
+            "attitude_response",
+            "structural",
+            "attitude",
+            _att("omega_n", "c2", "rad/s", 0.0, 0.05, "rsqrt"),
+            "attitude",
+            "model attitude rate",
+            "roll/pitch residual that oscillates after command steps or starts late and "
+            "catches up (an S-shaped step response): the attitude loop is not first order",
+            also_free=("tau_roll", "tau_pitch"),
         ),
     )
 }
@@ -302,6 +329,8 @@ class Gates:
     max_effects: int = 5
     neff_max_lag: int = 25
     min_gain: float = 0.05
+    practical_gain: float = 1.0
+    practical_floor: float = 0.5
 
 
 GATES = Gates()

@@ -32,7 +32,7 @@ from typing import Any
 from companion.config import ConfigError, load_vehicle
 from sim_autopilot.config import ConfigError as EmulatorConfigError
 from sim_autopilot.config import load_emulator
-from sysid.discrepancy.data import DataError, LogInput
+from sysid.discrepancy.data import DataError, LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.extend import write_extended
 from sysid.discrepancy.modes import offboard_window
@@ -62,6 +62,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--dt", type=float, default=0.02, help="resampling grid [s] (0.02)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument(
+        "--timing",
+        choices=("infer", "grid"),
+        default="infer",
+        help="command timing: infer the change instants from the held values (default), or "
+        "'grid': the setpoints are stamped on the log grid (simulated logs)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     return p
@@ -117,7 +124,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
             validate,
             emulator=emulator,
             holdout=holdout,
-            options=DiagnoseOptions(seed=args.seed),
+            options=DiagnoseOptions(seed=args.seed, prep=PrepOptions(timing=args.timing)),
         )
     except (ConfigError, EmulatorConfigError, DataError, FlightLogError, MapError, OSError) as exc:
         print(f"sysid diagnose: error: {exc}", file=sys.stderr)

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.telemetry.flightlog import FlightLog
+from sysid.discrepancy.timing import CommandTiming, TimingMode, command_timing, interval_mean
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -76,7 +77,9 @@ class PrepOptions:
     trapezoid alone errs by about 2 % of the interval's attitude change, visible as a residual
     proportional to the attitude rate); ``align``: estimate a time offset of the translational
     states (position, velocity, acceleration) against the attitude and remove it
-    (:func:`translational_lag`).
+    (:func:`translational_lag`); ``timing``: how the commands are timed ("infer": reconstruct
+    their change instants from the held values, "grid": stamped on the log grid;
+    :mod:`.timing`).
     """
 
     thrust_min: float = 0.05
@@ -87,6 +90,7 @@ class PrepOptions:
     horizon_s: float = 1.0
     attitude_tau: float | None = None
     align: bool = True
+    timing: TimingMode = "infer"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -116,6 +120,8 @@ class Track:
     window: int
     pos_start: IntArray
     horizon: int
+    timing: CommandTiming
+    """When the commands began (:mod:`.timing`); ``timing.lead`` [s] per sample."""
     defaulted: tuple[str, ...] = ()
     shift: float = 0.0
     """Samples the translational states were advanced by to align them with the attitude."""
@@ -303,7 +309,8 @@ def prepare(inp: LogInput, index: int, opts: PrepOptions | None = None) -> Track
     else:
         acc_meas = np.zeros((n - 1, 3))
         acc_source = None
-    Tc = cols["thrust_cmd"][:-1].copy()
+    timing = command_timing(t, cols, float(h), opts.timing)
+    Tc = interval_mean(t, cols["thrust_cmd"], timing.lead)
     U = cols["voltage"][1:].copy()
     interval_ok = np.zeros(n - 1, dtype=bool)
     for a, b in segs:
@@ -349,6 +356,7 @@ def prepare(inp: LogInput, index: int, opts: PrepOptions | None = None) -> Track
         window=w,
         pos_start=np.asarray(pos_starts, dtype=np.int64),
         horizon=horizon,
+        timing=timing,
         defaulted=tuple(inp.defaulted),
         shift=shift,
     )

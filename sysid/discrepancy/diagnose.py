@@ -32,6 +32,7 @@ from sysid.discrepancy.data import (
     window_mean,
 )
 from sysid.discrepancy.fitting import ACC_CHANNELS, ATT_CHANNELS, POS_CHANNELS, Evaluator
+from sysid.discrepancy.floor import noise_floor
 from sysid.discrepancy.model import (
     AXES,
     Context,
@@ -39,6 +40,7 @@ from sysid.discrepancy.model import (
     make_context,
     nominal_params,
     predict_acc,
+    second_order_of,
     simulate_attitude,
     wind_acc,
 )
@@ -177,6 +179,16 @@ def _report_params(
             vals[name] = math.sqrt(max(v, 0.0))
             cis[name] = (math.sqrt(max(lo, 0.0)), math.sqrt(max(hi, 0.0)))
             nulls[name] = math.sqrt(max(n0, 0.0))
+        elif ps.transform == "rsqrt":
+            vals[name] = 1.0 / math.sqrt(v) if v > 0 else math.inf
+            cis[name] = (
+                1.0 / math.sqrt(hi) if hi > 0 else math.inf,
+                1.0 / math.sqrt(lo) if lo > 0 else math.inf,
+            )
+            nulls[name] = math.inf
+            if v > 0 and ps.axis is not None:
+                vals[f"zeta_{ps.axis}"] = P[f"tau_{ps.axis}"] / (2.0 * math.sqrt(v))
+                cis[f"zeta_{ps.axis}"] = None
         elif ps.transform == "inverse":
             vals[name] = 1.0 / v if v > 0 else math.inf
             cis[name] = (1.0 / hi if hi > 0 else math.inf, 1.0 / lo if lo > 0 else math.inf)
@@ -234,6 +246,9 @@ class _Run:
                 )
         for name, why in self.rejected:
             notes.append(f"log {name} not used: {why}")
+        for tr in (*self.train, *self.validate, *self.holdout):
+            if tr.timing.kind != "grid":
+                notes.append(f"log {tr.name}: {tr.timing.describe()}")
         ctx = make_context(v, self.effects, self.train) if self.train else None
         tracks = {"train": self.train, "validate": self.validate, "holdout": self.holdout}
         if ctx is None or not T.testable:
@@ -265,6 +280,8 @@ class _Run:
             axes=T.axes,
             acc_channels=T.acc_channels,
             testable=T.testable,
+            timing_resolution=max(tr.timing.resolution for tr in (*self.train, *self.validate)),
+            floors={c: noise_floor(self.validate, c) for c in (*T.axes, *T.acc_channels)},
         )
         rng = np.random.default_rng(self.opts.seed)
         selector = Selector(prob, self.opts.gates, rng)
@@ -587,6 +604,11 @@ def parameter_updates(
                 f(P1[k]),
                 eff,
             )
+    if "attitude_response" in found:
+        wn, zeta = second_order_of(P1)
+        add("emulator", "effects.attitude_response.natural_frequency", math.inf, wn,
+            "attitude_response")  # fmt: skip
+        add("emulator", "effects.attitude_response.damping", 0.0, zeta, "attitude_response")
     if "attitude_bias" in found:
         add(
             "emulator",

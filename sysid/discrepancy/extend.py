@@ -20,7 +20,9 @@ from pathlib import Path
 
 from companion.config import AttitudeParams, BodyParams, ThrustParams, VehicleParams
 from sim_autopilot.config import EmulatorConfig
+from sim_autopilot.physics.effects import enabled_effects
 from sysid.discrepancy.diagnose import Diagnosis, Finding
+from sysid.discrepancy.model import second_order_of
 
 DEFAULT_BATTERY = (
     "cells = 4\ncapacity_Ah = 5.0\ninternal_resistance = 0.030\nidle_current = 1.0\n"
@@ -179,15 +181,7 @@ def emulator_toml(d: Diagnosis, emulator: EmulatorConfig | None, wind_file: str)
     eff = emulator.effects if emulator is not None else None
     tables: dict[str, dict[str, float]] = {}
     if eff is not None:
-        for name in (
-            "thrust_lag",
-            "quadratic_drag",
-            "ground_effect",
-            "attitude_bias",
-            "rate_limit",
-            "thrust_curve",
-            "voltage_dependence",
-        ):
+        for name in enabled_effects(eff):
             cfg = getattr(eff, name)
             if cfg.enabled:
                 tables[name] = {
@@ -205,6 +199,9 @@ def emulator_toml(d: Diagnosis, emulator: EmulatorConfig | None, wind_file: str)
         tables["rate_limit"] = {"max_rate": min(1.0 / P1["inv_rate"], 20.0)}
     if "thrust_curve" in found and d.ctx is not None:
         tables["thrust_curve"] = {"curvature": P1["curvature"], "T_c_ref": d.ctx.T_c_ref}
+    if "attitude_response" in found:
+        wn, zeta = second_order_of(P1)
+        tables["attitude_response"] = {"natural_frequency": wn, "damping": zeta}
     if "thrust_voltage" in found and d.ctx is not None and d.ctx.voltage_power:
         tables["voltage_dependence"] = {"exponent": P1["volt_exp"]}
     for name, kv in tables.items():

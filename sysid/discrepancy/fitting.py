@@ -62,6 +62,8 @@ FD_STEP: dict[str, float] = {
     "kD": 1e-3,
     "quad_c": 1e-3,
     "dm": 1e-3,
+    "c2_roll": 2e-5,
+    "c2_pitch": 2e-5,
 }
 """Forward-difference steps of the Jacobian (absolute, in the parameter's unit)."""
 

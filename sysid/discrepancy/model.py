@@ -34,11 +34,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
+from numpy.typing import NDArray
+from scipy.linalg import expm
+from scipy.signal import lfilter, lfiltic
 
 from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig
 from sysid.discrepancy.data import FloatArray, Track, thrust_axis, window_mean
+from sysid.discrepancy.timing import steps_of
 
 G = 9.81
 """Gravity [m/s^2], as the emulator and the thesis."""
@@ -65,6 +68,8 @@ BASE_KEYS: tuple[str, ...] = (
     "kD",
     "quad_c",
     "dm",
+    "c2_roll",
+    "c2_pitch",
 )
 AXES: tuple[str, ...] = ("roll", "pitch")
 
@@ -147,6 +152,8 @@ def nominal_params(
         "kD": b.drag_kD,
         "quad_c": 0.0,
         "dm": 0.0,
+        "c2_roll": 0.0,
+        "c2_pitch": 0.0,
     }
     if effects is not None:
         if effects.thrust_lag.enabled:
@@ -164,7 +171,22 @@ def nominal_params(
             P["curvature"] = effects.thrust_curve.curvature
         if effects.voltage_dependence.enabled:
             P["volt_exp"] = effects.voltage_dependence.exponent
+        ar = effects.attitude_response
+        if ar.enabled:
+            for ax in AXES:
+                P[f"c2_{ax}"] = 1.0 / ar.natural_frequency**2
+                P[f"tau_{ax}"] = 2.0 * ar.damping / ar.natural_frequency
     return P
+
+
+def second_order_of(P: Mapping[str, float]) -> tuple[float, float]:
+    """(natural frequency [rad/s], damping) of a fitted second-order attitude loop, the mean of
+    the axes fitted (the emulator's effect has one for both axes)."""
+    axes = [ax for ax in ("roll", "pitch") if P.get(f"c2_{ax}", 0.0) > 0.0]
+    wn = [1.0 / math.sqrt(P[f"c2_{ax}"]) for ax in axes]
+    zeta = [P[f"tau_{ax}"] * w / 2.0 for ax, w in zip(axes, wn, strict=True)]
+    # within the emulator's ranges (sim_autopilot.config.AttitudeResponse)
+    return float(np.clip(np.mean(wn), 2.0, 200.0)), float(np.clip(np.mean(zeta), 0.1, 3.0))
 
 
 def hover_command(vehicle: VehicleParams) -> float:
@@ -208,48 +230,152 @@ def _limited_step(y: float, target: float, dt: float, tau: float, rate: float) -
     return target - sgn * edge * math.exp(-(dt - t1) / tau)
 
 
+def change_instants(tr: Track, delay: float) -> FloatArray:
+    """When the command logged at each sample reaches the loop [s]: the reconstructed change
+    instant (:mod:`.timing`) plus the transport delay. Non-decreasing."""
+    out: FloatArray = tr.t - tr.timing.lead + delay
+    return out
+
+
+def _second_order_step(c: float, tau: float, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(Phi(s), Gamma(s)) of ``c y'' + tau y' + y = u`` for a held input over ``s`` [s]:
+    shapes (k, 2, 2) and (k, 2); state ``[y, y']``."""
+    A = np.array([[0.0, 1.0], [-1.0 / c, -tau / c]])
+    M = np.zeros((len(s), 3, 3))
+    M[:, :2, :2] = A[None] * s[:, None, None]
+    M[:, 1, 2] = s / c
+    E = expm(M)
+    return E[:, :2, :2], E[:, :2, 2]
+
+
 def simulate_axis(tr: Track, P: Params, axis: str) -> FloatArray:
-    """Free-run replay of one attitude axis [rad] on the track's grid; NaN off the segments."""
+    """Free-run replay of one attitude axis [rad] on the track's grid; NaN off the segments.
+
+    The target ``k u + bias`` of the command logged at ``t_j`` acts from
+    :func:`change_instants` on, so a grid step holds the value active at its start plus the
+    changes that fall inside it, each solved exactly for its part of the step. First order
+    ``tau y' + y = target`` (``c = 0``) or second order ``c y'' + tau y' + y = target``
+    (``c = 1 / omega_n^2`` [s^2], ``tau = 2 zeta / omega_n``), with the rate limit
+    ``|y'| <= max_rate`` (exact for first order; for second order the rate is clipped after
+    each piece).
+    """
     u = tr.cols[f"{axis}_cmd"]
     y_meas = tr.cols[axis]
     h = tr.h
+    t = tr.t
     k = P[f"k_{axis}"]
     tau = P[f"tau_{axis}"]
-    bias = P[f"bias_{axis}"]
-    delay = max(P["delay"], 0.0)
-    inv_rate = P["inv_rate"]
+    c2 = P.get(f"c2_{axis}", 0.0)
+    target = k * u + P[f"bias_{axis}"]
+    e = change_instants(tr, max(P["delay"], 0.0))
     n = len(u)
-    d = math.floor(delay / h + 1e-9)
-    f = delay - d * h
-    if f < 1e-12:
-        f = 0.0
-    target = k * u + bias
-    idx = np.arange(n)
-    late = target[np.clip(idx - d, 0, n - 1)]  # seen over the last h - f of step i
-    early = target[np.clip(idx - d - 1, 0, n - 1)]  # seen over the first f of step i
+    # value active at the start of each step; the changes inside each step
+    act = np.clip(np.searchsorted(e, t, side="right") - 1, 0, n - 1)
+    start = target[act]
+    dtarget = np.diff(target, prepend=target[0])
+    step_of = steps_of(t, e)
+    inside = (step_of >= 0) & (step_of < n - 1) & (dtarget != 0.0)
+    j_in = np.flatnonzero(inside)
+    s_in = t[step_of[j_in] + 1] - e[j_in]  # part of the step after the change
+    ch = _Changes(start, step_of[j_in], dtarget[j_in], s_in)
     out = np.full(n, np.nan)
-    if inv_rate <= 0.0:
+    if P["inv_rate"] <= 0.0 and c2 <= 0.0:
         a = math.exp(-h / tau)
-        a2 = math.exp(-(h - f) / tau)
-        a1 = math.exp(-f / tau)
-        w = a2 * (1.0 - a1) * early + (1.0 - a2) * late
+        w = (1.0 - a) * start
+        np.add.at(w, ch.step, ch.delta * (1.0 - np.exp(-ch.after / tau)))
         for i0, i1 in tr.segments:
             y0 = float(y_meas[i0])
             out[i0] = y0
             if i1 - i0 > 1:
                 out[i0 + 1 : i1] = lfilter([1.0], [1.0, -a], w[i0 : i1 - 1], zi=[a * y0])[0]
         return out
+    if P["inv_rate"] <= 0.0:
+        return _second_order_free(tr, y_meas, ch, c2, tau)
+    return _piecewise(tr, y_meas, ch, c2, tau, P["inv_rate"])
+
+
+@dataclass(frozen=True, slots=True)
+class _Changes:
+    """The input of an attitude replay: ``start`` the target active at each step's start, and
+    per change inside a step its ``step``, its ``delta`` and the time ``after`` it to the
+    step's end [s]."""
+
+    start: FloatArray
+    step: NDArray[np.int64]
+    delta: FloatArray
+    after: FloatArray
+
+
+def _initial_rate(y: FloatArray, i0: int, i1: int, h: float) -> float:
+    """The attitude rate at a segment's first sample [rad/s] (a difference over 2 samples)."""
+    j = min(i0 + 2, i1 - 1)
+    return float(y[j] - y[i0]) / (max(j - i0, 1) * h)
+
+
+def _second_order_free(
+    tr: Track, y_meas: FloatArray, ch: _Changes, c2: float, tau: float
+) -> FloatArray:
+    """Second-order replay without rate limit: exact per step, as a two-pole filter."""
+    n = len(y_meas)
+    h = tr.h
+    Phi, Gam = _second_order_step(c2, tau, np.array([h]))
+    F, g_h = Phi[0], Gam[0]
+    g = ch.start[:, None] * g_h[None, :]
+    if len(ch.step):
+        uniq, inv = np.unique(np.round(ch.after, 9), return_inverse=True)
+        _, G_u = _second_order_step(c2, tau, uniq)
+        np.add.at(g, ch.step, ch.delta[:, None] * G_u[inv])
+    tr_f = float(F[0, 0] + F[1, 1])
+    det = float(F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0])
+    out = np.full(n, np.nan)
+    for i0, i1 in tr.segments:
+        y0 = float(y_meas[i0])
+        v0 = _initial_rate(y_meas, i0, i1, h)
+        out[i0] = y0
+        if i1 - i0 < 2:
+            continue
+        y1 = F[0, 0] * y0 + F[0, 1] * v0 + g[i0, 0]
+        out[i0 + 1] = y1
+        if i1 - i0 > 2:
+            # y_{i+2} = tr y_{i+1} - det y_i + g1_{i+1} - F22 g1_i + F12 g2_i
+            f = g[i0 + 1 : i1 - 1, 0] - F[1, 1] * g[i0 : i1 - 2, 0] + F[0, 1] * g[i0 : i1 - 2, 1]
+            den = [1.0, -tr_f, det]
+            zi = lfiltic([1.0], den, [y1, y0])
+            out[i0 + 2 : i1] = lfilter([1.0], den, f, zi=zi)[0]
+    return out
+
+
+def _piecewise(
+    tr: Track, y_meas: FloatArray, ch: _Changes, c2: float, tau: float, inv_rate: float
+) -> FloatArray:
+    """The rate-limited replay, piece by piece (see :func:`simulate_axis`)."""
+    n = len(y_meas)
+    h = tr.h
     rate = 1.0 / inv_rate
-    e_list = early.tolist()
-    l_list = late.tolist()
+    changes: dict[int, list[tuple[float, float]]] = {}
+    for i, d, s in zip(ch.step.tolist(), ch.delta.tolist(), ch.after.tolist(), strict=True):
+        changes.setdefault(i, []).append((h - s, d))
+    out = np.full(n, np.nan)
+    st = ch.start.tolist()
     for i0, i1 in tr.segments:
         y = float(y_meas[i0])
+        v = _initial_rate(y_meas, i0, i1, h)
         out[i0] = y
         seg = [y]
         for i in range(i0, i1 - 1):
-            if f > 0.0:
-                y = _limited_step(y, e_list[i], f, tau, rate)
-            y = _limited_step(y, l_list[i], h - f, tau, rate)
+            tgt = st[i]
+            t_prev = 0.0
+            for t_at, d in (*changes.get(i, ()), (h, 0.0)):
+                dt = t_at - t_prev
+                if dt > 0.0:
+                    if c2 > 0.0:
+                        Phi, Gam = _second_order_step(c2, tau, np.array([dt]))
+                        x = Phi[0] @ np.array([y, v]) + Gam[0] * tgt
+                        y, v = float(x[0]), max(-rate, min(rate, float(x[1])))
+                    else:
+                        y = _limited_step(y, tgt, dt, tau, rate)
+                tgt += d
+                t_prev = t_at
             seg.append(y)
         out[i0:i1] = seg
     return out

@@ -112,6 +112,10 @@ class Problem:
     """Acceleration channels that can be predicted."""
     testable: tuple[str, ...]
     """Causes that can be tested on these data, in catalog order."""
+    timing_resolution: float = 0.0
+    """The commands' timing resolution [s] (:mod:`.timing`), the worst of the logs."""
+    floors: Mapping[str, float] = field(default_factory=dict)
+    """Noise floor per channel on the validation logs (:mod:`.floor`)."""
 
 
 @dataclass
@@ -185,16 +189,14 @@ class Selector:
         out: dict[str, tuple[float, float]] = {}
         for cause in CATALOG.values():
             for ps in cause.params:
-                if ps.relative:
-                    ref = m if ps.key == "payload" else P0[ps.key]
-                    lo, hi = sorted((ps.lower * ref, ps.upper * ref))
-                    if ps.key == "payload":
-                        lo, hi = (ps.lower * m, ps.upper * m)
-                    out[ps.key] = (lo, hi)
+                if ps.relative:  # the masses: multiples of the body's; others of the nominal
+                    ref = m if ps.key in ("payload", "dm") else P0[ps.key]
+                    out[ps.key] = (
+                        min(ps.lower * ref, ps.upper * ref),
+                        max(ps.lower * ref, ps.upper * ref),
+                    )
                 else:
                     out[ps.key] = (ps.lower, ps.upper)
-        out["payload"] = (-0.5 * m, 3.0 * m)
-        out["dm"] = (-0.5 * m, 3.0 * m)
         out["volt_exp"] = (0.0, 6.0)
         for tr in self.prob.train + self.prob.validate:
             out[f"t_change@{tr.index}"] = change_window(tr)
@@ -218,6 +220,7 @@ class Selector:
             if ps.axis is not None and ps.axis not in self.prob.axes:
                 continue
             out.append(ps.key)
+        out.extend(k for k in c.also_free if k.rsplit("_", 1)[-1] in self.prob.axes)
         return tuple(out)
 
     def q(self, cause: str) -> int:
@@ -233,6 +236,15 @@ class Selector:
             return [{"inv_rate": 1.0 / v} for v in (0.3, 0.5, 0.8, 1.2, 2.0, 3.0, 5.0, 8.0)]
         if cause == "thrust_lag":
             return [{"lag_tau": v} for v in (0.01, 0.03, 0.08, 0.2)]
+        if cause == "attitude_response":
+            out = []
+            for wn in (6.0, 10.0, 16.0, 25.0, 40.0):
+                for zeta in (0.5, 0.8, 1.2):
+                    out.append(
+                        {k: (1.0 / wn**2 if k.startswith("c2") else 2.0 * zeta / wn)
+                         for k in self.keys(cause)}
+                    )  # fmt: skip
+            return out
         if cause == "ground_effect":
             return [{"ge_R2": (f * r) ** 2} for f in (0.1, 0.25, 0.5, 1.0)]
         if cause == "quadratic_drag":
@@ -612,6 +624,9 @@ class Selector:
         cand.passed["validation_gain"] = bool(gain_ok)
         if not gain_ok:
             return cand
+        cand.passed["practical"] = self.practical(cand)
+        if not cand.passed["practical"]:
+            return cand
         before = self.signature_test(cand.cause, cand.base.P, self.prob.validate)
         after = self.signature_test(cand.cause, cand.fit.P, self.prob.validate)
         cand.signature_before, cand.signature_after = before, after
@@ -619,10 +634,40 @@ class Selector:
         cand.passed["signature_gone"] = bool(gone)
         return cand
 
+    def practical(self, cand: Candidate) -> bool:
+        """The practical-significance gate (:class:`~.catalog.Gates`): the validation gain
+        reaches ``practical_gain``, or the fitted parameters change the channel's prediction
+        by ``practical_floor`` noise floors (RMS); a timing parameter must in any case move by
+        more than the commands' timing resolution."""
+        by_key = {ps.key: ps for ps in CATALOG[cand.cause].params}
+        for k in self._ci_keys(cand.cause):
+            ps = by_key.get(k)
+            if ps is None or not ps.timing:
+                continue
+            dev = abs(cand.fit.P[k] - cand.base.P.get(k, self.prob.nominal.get(k, 0.0)))
+            if dev <= self.prob.timing_resolution:
+                cand.ci_detail[f"{k} within the timing resolution"] = (
+                    dev,
+                    self.prob.timing_resolution,
+                )
+                return False
+        gain = cand.gain.gain if cand.gain is not None else 0.0
+        if gain >= self.gates.practical_gain:
+            return True
+        chans = self._primary(cand.cause)
+        _, e0, _ = self.val_residuals(cand.base.P, chans)
+        _, e1, _ = self.val_residuals(cand.fit.P, chans)
+        moved = np.sqrt(np.mean((e0 - e1) ** 2, axis=0))
+        floors = np.array([self.prob.floors.get(c, np.nan) for c in chans])
+        ratio = float(np.nanmean(moved / floors)) if np.isfinite(floors).any() else math.inf
+        cand.ci_detail["effect / noise floor"] = (ratio, self.gates.practical_floor)
+        return ratio >= self.gates.practical_floor
+
     def _ci_keys(self, cause: str) -> tuple[str, ...]:
         if cause == "payload_change":
             return ("dm",)
-        return self.keys(cause)
+        extra = set(CATALOG[cause].also_free)
+        return tuple(k for k in self.keys(cause) if k not in extra)
 
     # -- the selection ---------------------------------------------------------------------------
 

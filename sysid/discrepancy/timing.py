@@ -1,0 +1,185 @@
+"""The command timeline of a log: when each logged command really began.
+
+A flight log stores the commands as held values on its grid ``t_i = t_0 + i h``: the value at
+``t_i`` is the latest setpoint stamped at or before ``t_i`` (zero-order hold). A setpoint that
+the controller issued at ``tau`` therefore shows first at the next grid instant, ``lead``
+seconds later, ``0 <= lead < h``. The replay needs ``tau`` (an attitude response is judged at
+the millisecond scale), the grid only says ``tau in (t_i - h, t_i]``.
+
+:func:`infer_timing` reconstructs the change instants when the controller runs on its own
+clock of period ``T`` (20 Hz setpoints on a 50 Hz log): the instants where the logged commands
+change are matched to a lattice ``phi + k T``. The frequency comes from the spectrum of the
+change indicator (its peak, or its alias about the grid's Nyquist frequency: the lower of the
+two lattices that explain every change is taken), the phase from the intersection of the
+intervals ``(t_i - h, t_i]`` (and from the samples without a change, which hold no tick). What
+the data cannot fix is a constant part of the lead: the phase interval's width. That width is
+the commands' **timing resolution**: no timing parameter (a delay, a lag) smaller than it is
+a property of the vehicle. When the commands change at (nearly) every grid instant, the
+lattice is the grid itself and the constant lead is anywhere in ``[0, h)``: resolution ``h``,
+lead taken as 0 (as identification does).
+
+A log whose setpoints are stamped on its grid (``timing="grid"``: a simulation that changes
+its commands at the log's instants, or a log resampled from setpoint timestamps) has lead 0
+and resolution 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+TimingMode = Literal["infer", "grid"]
+TimingKind = Literal["grid", "lattice", "unresolved"]
+
+COMMAND_COLUMNS = ("roll_cmd", "pitch_cmd", "thrust_cmd")
+MIN_CHANGES = 40
+"""Command changes below which no controller clock is inferred."""
+CONSISTENT = 0.98
+"""Share of the changes a lattice must explain (dropped or jittered setpoints explain the rest)."""
+
+
+@dataclass(frozen=True, slots=True)
+class CommandTiming:
+    """How a log's commands are timed.
+
+    ``kind``: "grid" (stamped on the grid), "lattice" (a controller clock was inferred),
+    "unresolved" (changes at the grid rate, lead unknown in ``[0, h)``); ``period`` [s] of the
+    controller clock (``h`` unless a lattice was found); ``lead`` [s] per sample: how long
+    before ``t_i`` the command held at ``t_i`` began, less the mean over the changes (0 where
+    it did not change; within ``(-h, h)``); ``resolution`` [s]: the uncertainty of a constant
+    part of the lead; ``consistency``: share of the changes the lattice explains.
+    """
+
+    kind: TimingKind
+    period: float
+    lead: FloatArray
+    resolution: float
+    consistency: float = 1.0
+
+    def describe(self) -> str:
+        """One line for the report."""
+        if self.kind == "grid":
+            return "commands stamped on the log grid (timing exact)"
+        if self.kind == "lattice":
+            return (
+                f"commands change on a {1.0 / self.period:.2f} Hz controller clock, held on the "
+                f"log grid: change instants reconstructed ({100 * self.consistency:.1f} % of "
+                f"the changes on the clock; their constant part is unknown): timing resolution "
+                f"{1000 * self.resolution:.1f} ms"
+            )
+        return (
+            "commands change at the log rate: their change instants are known only to one "
+            f"sample; timing resolution {1000 * self.resolution:.1f} ms"
+        )
+
+
+def change_samples(cols: dict[str, FloatArray], n: int) -> NDArray[np.bool_]:
+    """``True`` at samples ``i >= 1`` where any command column differs from sample ``i - 1``."""
+    out = np.zeros(n, dtype=bool)
+    for c in COMMAND_COLUMNS:
+        if c in cols:
+            out[1:] |= np.diff(cols[c]) != 0.0
+    return out
+
+
+def _phase_window(tc: FloatArray, h: float, T: float) -> tuple[float, float, float]:
+    """(consistency, phase, width) of the lattice of period ``T`` best explaining change
+    instants ``tc``: every change needs a tick in ``(t - h, t]``, i.e. a phase in
+    ``(t - h, t] mod T``. Phase at the middle of the deepest overlap, its width [s]."""
+    if h >= T:
+        return 1.0, 0.0, 0.0
+    a = np.mod(tc - h, T)  # each interval (a, a + h] on the circle of length T
+    ev_t = np.concatenate([a, a + h, a + T, a + h + T])
+    ev_d = np.concatenate([np.ones_like(a), -np.ones_like(a), np.ones_like(a), -np.ones_like(a)])
+    order = np.lexsort((ev_d, ev_t))  # at equal times, ends (-1) before starts: (a, a+h]
+    cover = np.cumsum(ev_d[order])
+    times = ev_t[order]
+    best = int(np.max(cover))
+    k = np.flatnonzero(cover == best)
+    k = k[k + 1 < len(times)]
+    if not len(k):
+        return best / len(tc), 0.0, h
+    widths = times[k + 1] - times[k]
+    j = int(k[int(np.argmax(widths))])
+    phase = float(np.mod(0.5 * (times[j] + times[j + 1]), T))
+    return best / len(tc), phase, float(widths.max())
+
+
+def infer_timing(t: FloatArray, changed: NDArray[np.bool_], h: float) -> CommandTiming:
+    """Reconstruct the change instants of a log's commands (module docstring)."""
+    n = len(t)
+    unresolved = CommandTiming("unresolved", h, np.zeros(n), h, 1.0)
+    tc = t[changed]
+    if len(tc) < MIN_CHANGES:
+        return unresolved
+    span = float(t[-1] - t[0])
+    gaps = np.diff(np.flatnonzero(changed))
+    if np.mean(gaps <= 1) > 0.5:  # the commands change at the grid rate: the grid is the clock
+        return unresolved
+    f_nyq = 0.5 / h
+    freqs = np.arange(2.0 / span, f_nyq, 0.25 / span)
+    x = tc - t[0]
+    power = np.empty(len(freqs))
+    for lo in range(0, len(freqs), 256):  # chunks keep the matrix small
+        z = np.exp(-2j * math.pi * np.outer(freqs[lo : lo + 256], x)).sum(axis=1)
+        power[lo : lo + 256] = np.abs(z)
+    f0 = float(freqs[int(np.argmax(power))])
+    best: tuple[float, float, float, float] | None = None
+    for fc in sorted((f0, 2.0 * f_nyq - f0)):  # the lower lattice first
+        fine = np.linspace(fc - 0.5 / span, fc + 0.5 / span, 201)
+        cand = [(*_phase_window(tc, h, 1.0 / ff), 1.0 / ff) for ff in fine]
+        cons, phase, width, T = max(cand, key=lambda c: (c[0], c[2]))
+        if cons >= CONSISTENT:
+            best = (cons, phase, width, T)
+            break
+    if best is None:
+        return unresolved
+    cons, phase, width, T = best
+    # the tick in (t_i - h, t_i] of every change; changes off the lattice get the mean lead
+    tick = phase + np.floor((tc - phase) / T + 1e-9) * T
+    lead_c = tc - tick
+    on = (lead_c >= 0.0) & (lead_c < h)
+    lead_c[on] -= float(np.mean(lead_c[on]))
+    lead_c[~on] = 0.0
+    lead = np.zeros(n)
+    lead[changed] = lead_c
+    return CommandTiming("lattice", T, lead, h, cons)
+
+
+def command_timing(
+    t: FloatArray, cols: dict[str, FloatArray], h: float, mode: TimingMode
+) -> CommandTiming:
+    """The timing of a log's commands: stamped on the grid, or inferred (module docstring)."""
+    n = len(t)
+    if mode == "grid":
+        return CommandTiming("grid", h, np.zeros(n), 0.0, 1.0)
+    if mode != "infer":
+        raise ValueError(f"command timing {mode!r}: allowed 'infer', 'grid'")
+    return infer_timing(t, change_samples(cols, n), h)
+
+
+def steps_of(t: FloatArray, e: FloatArray) -> NDArray[np.int64]:
+    """The grid step ``i`` (``t_i < e <= t_{i+1}``) each instant ``e`` falls in (-1 before)."""
+    out: NDArray[np.int64] = np.searchsorted(t, e, side="left") - 1
+    return out
+
+
+def interval_mean(t: FloatArray, u: FloatArray, lead: FloatArray) -> FloatArray:
+    """Mean over each interval ``[t_i, t_{i+1})`` (length ``n - 1``) of a held command whose
+    value logged at ``t_j`` began at ``t_j - lead_j``."""
+    n = len(u)
+    e = t - lead
+    act = np.clip(np.searchsorted(e, t[:-1], side="right") - 1, 0, n - 1)
+    out: FloatArray = u[act].astype(np.float64)
+    du = np.diff(u, prepend=u[0])
+    st = steps_of(t, e)
+    j = np.flatnonzero((st >= 0) & (st < n - 1) & (du != 0.0))
+    h = np.diff(t)
+    np.add.at(out, st[j], du[j] * (t[st[j] + 1] - e[j]) / h[st[j]])
+    return out

@@ -1,0 +1,114 @@
+"""sysid.discrepancy.timing: the command timeline of held commands, and the replay using it.
+
+Known answers: a 20 Hz controller clock held on a 50 Hz log grid is recovered with its lead
+pattern; commands that change at the grid rate leave the timing unresolved (one sample); the
+replay with the reconstructed instants equals the exact response of a first-order loop driven
+at the controller's instants, the grid-held replay does not.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.telemetry.flightlog import FlightLog
+from sysid.discrepancy.data import LogInput, PrepOptions, prepare
+from sysid.discrepancy.model import simulate_axis
+from sysid.discrepancy.timing import change_samples, command_timing, infer_timing, interval_mean
+
+H = 0.02
+T_CTRL = 0.05
+
+
+def _held(
+    phase: float, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(grid times, held command, tick times) of a 20 Hz clock with ``phase`` on a 50 Hz grid."""
+    t = np.arange(n) * H
+    ticks = phase + np.arange(int(t[-1] / T_CTRL) + 2) * T_CTRL
+    vals = rng.uniform(-0.2, 0.2, len(ticks))
+    k = np.searchsorted(ticks, t + 1e-12, side="right") - 1  # latest tick at or before t_i
+    u = np.where(k >= 0, vals[np.clip(k, 0, None)], 0.0)
+    return t, u, ticks
+
+
+@settings(max_examples=25, deadline=None)
+@given(phase=st.floats(0.0, T_CTRL * 0.999), seed=st.integers(0, 2**16))
+def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> None:
+    t, u, ticks = _held(phase, 1500, np.random.default_rng(seed))
+    changed = change_samples({"roll_cmd": u}, len(t))
+    tm = infer_timing(t, changed, H)
+    assert tm.kind == "lattice" and tm.period == pytest.approx(T_CTRL, rel=1e-4)
+    # the true lead of every change, less its mean (the constant part is not identifiable)
+    idx = np.flatnonzero(changed)
+    k = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+    true = t[idx] - ticks[k]
+    np.testing.assert_allclose(tm.lead[idx], true - true.mean(), atol=1e-6)
+    assert tm.resolution == H  # a constant offset below one sample stays unresolved
+
+
+def test_commands_changing_at_the_grid_rate_are_unresolved() -> None:
+    rng = np.random.default_rng(0)
+    t = np.arange(1000, dtype=np.float64) * H
+    cols = {"roll_cmd": rng.normal(size=1000)}
+    tm = command_timing(t, cols, H, "infer")
+    assert tm.kind == "unresolved" and tm.resolution == H and not tm.lead.any()
+    g = command_timing(t, cols, H, "grid")
+    assert g.kind == "grid" and g.resolution == 0.0
+    with pytest.raises(ValueError, match="allowed"):
+        command_timing(t, cols, H, "sometimes")  # type: ignore[arg-type]
+
+
+def test_interval_mean_of_a_step_inside_an_interval() -> None:
+    t = np.arange(5, dtype=np.float64) * H
+    u = np.array([0.0, 0.0, 1.0, 1.0, 1.0])
+    lead = np.array([0.0, 0.0, 0.005, 0.0, 0.0])  # the step logged at t_2 began 5 ms earlier
+    m = interval_mean(t, u, lead)
+    np.testing.assert_allclose(m, [0.0, 0.25, 1.0, 1.0])
+
+
+def _log(t: np.ndarray, roll: np.ndarray, roll_cmd: np.ndarray) -> FlightLog:
+    n = len(t)
+    z = np.zeros(n)
+    cols = {"t": t, "x": z, "y": z, "z": 1.0 + 0.1 * np.sin(t), "vx": z, "vy": z, "vz": z}
+    cols.update(roll=roll, pitch=z, yaw=z, roll_cmd=roll_cmd, pitch_cmd=z, yaw_rate_cmd=z)
+    cols.update(thrust_cmd=np.full(n, 0.6), voltage=np.full(n, 16.0))
+    return FlightLog(cols)
+
+
+def test_replay_with_reconstructed_instants_is_exact() -> None:
+    tau, k, delay = 0.07, 0.95, 0.08
+    t, u, ticks = _held(0.013, 1500, np.random.default_rng(3))
+    # exact response of tau y' + y = k u(t - delay), u switching at the ticks
+    vals = u[np.searchsorted(t, ticks, side="left").clip(0, len(t) - 1)]
+    y = np.zeros(len(t))
+    for i in range(1, len(t)):
+        a, b = t[i - 1], t[i]
+        yi = y[i - 1]
+        edges = [a, *[s + delay for s in ticks if a < s + delay < b], b]
+        for lo, hi in itertools.pairwise(edges):
+            j = np.searchsorted(ticks + delay, lo + 1e-12, side="right") - 1
+            target = k * (vals[j] if j >= 0 else 0.0)
+            yi = target + (yi - target) * math.exp(-(hi - lo) / tau)
+        y[i] = yi
+    log = _log(t, y, u)
+    # the constant part of the lead is taken at its mean (not identifiable): the replay's
+    # delay is the true one less that mean
+    idx = np.flatnonzero(np.diff(u, prepend=u[0]) != 0.0)
+    k_tick = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+    mean_lead = float(np.mean(t[idx] - ticks[k_tick]))
+    P = {"k_roll": k, "tau_roll": tau, "bias_roll": 0.0, "delay": delay - mean_lead,
+         "inv_rate": 0.0}  # fmt: skip
+    err = {}
+    for mode in ("infer", "grid"):
+        tr = prepare(LogInput("x", log), 0, PrepOptions(timing=mode, align=False))
+        sim = simulate_axis(tr, P, "roll")
+        m = tr.att_mask
+        assert m.sum() > 1000
+        err[mode] = float(np.sqrt(np.mean((sim[m] - y[m]) ** 2)))
+    assert err["infer"] < 1e-6 < 1e-3 < err["grid"], err
