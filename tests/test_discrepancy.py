@@ -22,6 +22,7 @@ from companion.config import load_vehicle
 from companion.telemetry.flightlog import FlightLog
 from sim_autopilot.config import (
     AttitudeBias,
+    AttitudeResponse,
     EffectsConfig,
     GroundEffect,
     QuadraticDrag,
@@ -88,6 +89,7 @@ EFFECTS = {
     "rate_limit": EffectsConfig(rate_limit=RateLimit(True, 1.5)),
     "thrust_curve": EffectsConfig(thrust_curve=ThrustCurve(True, 0.8, hover_command(VEHICLE))),
     "voltage_dependence": EffectsConfig(voltage_dependence=VoltageDependence(True, 2.0)),
+    "attitude_response": EffectsConfig(attitude_response=AttitudeResponse(True, 14.0, 0.45)),
 }
 
 
@@ -200,6 +202,9 @@ def test_clean_data_give_none(clean_case: Case) -> None:
     )
     assert d.verdict == "none", [(f.effect, f.parameters) for f in d.findings]
     assert not d.untestable, d.untestable  # the flights excite every cause
+    # "none" is said because every channel passes its checks, each at its noise floor
+    assert set(d.checks) == {"roll", "pitch", "acc_x", "acc_y", "acc_z"}
+    assert all(k.passed and k.rms < 1.2 * k.floor for k in d.checks.values()), d.checks
     for chans in d.fit.values():
         for v in chans.values():
             assert v["after"] == v["before"]
@@ -250,11 +255,11 @@ def _edit(log: FlightLog, **cols: np.ndarray | float) -> FlightLog:
 
 
 def test_too_short_logs_test_nothing_and_say_why(clean_case: Case) -> None:
-    short = [LogInput(i.name, i.log.between(0.0, 3.0)) for i in clean_case.train]
-    d = diagnose(VEHICLE, short, clean_case.validate, options=GRID)
-    assert d.verdict == "none" and not d.findings
+    short = [LogInput(i.name, i.log.between(0.0, 1.5)) for i in clean_case.validate]
+    d = diagnose(VEHICLE, clean_case.train, short, options=GRID)
+    assert d.verdict == "untested" and not d.findings
     assert {e for e, _ in d.untestable} == set(CAUSE_NAMES)
-    assert all("too short" in why for _, why in d.untestable)
+    assert all("validation" in why for _, why in d.untestable)
 
 
 def test_missing_and_unexcited_channels_name_the_causes(clean_case: Case) -> None:

@@ -16,7 +16,10 @@ Per case: 3 training flights (charge 1.0, 0.6, 0.3), two validation (0.8, 0.5), 
 **right** when the verdict is "discrepancy", the strongest finding is the hidden cause, its
 parameter's deviation from the null is within 20 % of the truth's, and the held-out fit of its
 channel improves; **ambiguous** when the hidden cause is among the strongest finding and its
-rivals; **wrong** when another cause is named first; **missed** when the verdict is "none".
+rivals; **wrong** when another cause is named first; **missed** when the verdict is "none";
+**unexplained** and **untested** when the verdict says so (counted apart from right, wrong and
+missed). A clean control is **right** when the verdict is "none", a **false alarm** when a
+cause is named, and **unexplained** or **untested** otherwise.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import numpy as np
 from companion.config import VehicleParams, load_vehicle
 from sim_autopilot.config import (
     AttitudeBias,
+    AttitudeResponse,
     EmulatorConfig,
     GroundEffect,
     QuadraticDrag,
@@ -65,6 +69,7 @@ CHANNEL_OF = {
     "attitude_time_constant": "att",
     "attitude_bias": "att",
     "rate_limit": "att",
+    "attitude_response": "att",
     "linear_drag": "acc",
     "quadratic_drag": "acc",
     "wind": "acc_xy",
@@ -164,6 +169,19 @@ def draw(effect: str, vehicle: VehicleParams, rng: np.random.Generator) -> Hidde
             (0.5, 8.0),
             False,
             lambda s: {"max_rate": s},
+        )
+    if effect == "attitude_response":
+        tau = 0.5 * (a.tau_roll + a.tau_pitch)
+
+        def second(s: float) -> AttitudeResponse:  # c = s tau^2: zeta = 1 / (2 sqrt(s))
+            return AttitudeResponse(True, 1.0 / (tau * math.sqrt(s)), 0.5 / math.sqrt(s))
+
+        return Hidden(
+            effect,
+            lambda c, s: rep(c, effects=rep(c.effects, attitude_response=second(s))),
+            (0.03, 2.0),
+            True,
+            lambda s: {f"omega_n_{ax}": second(s).natural_frequency for ax in ("roll", "pitch")},
         )
     if effect == "thrust_scale":
         rng_s = (0.001, 0.25) if sg > 0 else (0.001, 0.2)
@@ -446,7 +464,7 @@ def deviation(d: Diagnosis, name: str) -> float | None:
         return None
     v = f.parameters[name]
     n = f.null.get(name, 0.0)
-    if name == "max_rate":
+    if name == "max_rate" or name.startswith("omega_n"):
         return v
     if name == "mass":
         return v - n
@@ -460,7 +478,9 @@ def score(case: Case, d: Diagnosis, seconds: float) -> Outcome:
     names = tuple(f.effect for f in d.findings)
     k_reached = case.size_reached / case.size_target if case.size_target else 0.0
     if case.effect == "clean":
-        status = "right" if d.verdict == "none" else "false_alarm"
+        status = {"none": "right", "unexplained": "unexplained", "untested": "untested"}.get(
+            d.verdict, "false_alarm"
+        )
         return Outcome(
             case.effect,
             case.seed,
@@ -497,7 +517,9 @@ def score(case: Case, d: Diagnosis, seconds: float) -> Outcome:
             if c in d.fit["holdout"]
         ]
         gain = float(np.mean(g)) if g else 0.0
-    if d.verdict == "none":
+    if d.verdict in ("unexplained", "untested"):
+        status = d.verdict
+    elif d.verdict == "none":
         status = "missed"
     elif top == case.effect and d.verdict == "discrepancy":
         status = "right" if (ok and gain > 0.0) else "right_name"
@@ -558,14 +580,19 @@ def confusion(outcomes: Sequence[Outcome]) -> str:
             f"hidden effects: {n} cases: right {st['right']} ({100 * st['right'] / n:.1f} %), "
             f"right name but parameter/gain off {st['right_name']}, ambiguous incl. the truth "
             f"{st['ambiguous']} ({100 * st['ambiguous'] / n:.1f} %), wrong name {st['wrong']} "
-            f"({100 * st['wrong'] / n:.1f} %), missed {st['missed']}"
+            f"({100 * st['wrong'] / n:.1f} %), missed {st['missed']}, unexplained "
+            f"{st['unexplained']}, untested {st['untested']}"
         )
     if clean:
-        lines.append(f"clean controls: {len(clean)}, false alarms {fa}")
+        cst = Counter(o.status for o in clean)
+        lines.append(
+            f"clean controls: {len(clean)}, none {cst['right']}, false alarms {fa}, "
+            f"unexplained {cst['unexplained']}, untested {cst['untested']}"
+        )
     amb = Counter(tuple(sorted((o.top, *o.rivals))) for o in outcomes if o.status == "ambiguous")
     if amb:
         lines.append("ambiguous sets: " + "; ".join(f"{'/'.join(k)} x{v}" for k, v in amb.items()))
-    bad = [o for o in outcomes if o.status in ("wrong", "right_name", "missed", "false_alarm")]
+    bad = [o for o in outcomes if o.status not in ("right", "ambiguous")]
     for o in bad:
         lines.append(
             f"  seed {o.seed} {o.effect}: {o.status}, named {list(o.names)} "

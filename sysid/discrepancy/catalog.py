@@ -104,7 +104,8 @@ class ParamSpec:
 class Cause:
     """A candidate cause: its parameters, sub-model, channel, signature variable and meaning;
     ``also_free`` model parameters fitted with it (not tested against a null: the time
-    constants a second-order response reinterprets)."""
+    constants a second-order response reinterprets); ``separated_by``: for a rival the data
+    may not tell it from, the flight that would."""
 
     name: str
     kind: Kind
@@ -114,6 +115,19 @@ class Cause:
     signature: str
     explains: str
     also_free: tuple[str, ...] = ()
+    separated_by: tuple[tuple[str, str], ...] = ()
+
+    def separating_flight(self, rival: str) -> str | None:
+        """The flight that tells this cause from ``rival`` (either side's entry), if known."""
+        for name, flight in self.separated_by:
+            if name == rival:
+                return flight
+        other = CATALOG.get(rival)
+        if other is not None:
+            for name, flight in other.separated_by:
+                if name == self.name:
+                    return flight
+        return None
 
     @property
     def n_params(self) -> int:
@@ -152,6 +166,9 @@ CATALOG: dict[str, Cause] = {
             "attitude",
             "commanded angle",
             "roll/pitch residual proportional to the commanded angle (steady-state error)",
+            separated_by=(
+                ("rate_limit", "attitude steps of several amplitudes, small (2 deg) to large"),
+            ),
         ),
         Cause(
             "attitude_time_constant",
@@ -199,6 +216,13 @@ CATALOG: dict[str, Cause] = {
             "thrust acceleration",
             "acceleration residual proportional to the thrust (and a little to the drag): a "
             "heavier or lighter vehicle than the file",
+            separated_by=(
+                (
+                    "thrust_scale",
+                    "a hover with a known added mass (sysid's hover-with-weights routine): the "
+                    "hover command then moves by the mass ratio",
+                ),
+            ),
         ),
         Cause(
             "linear_drag",
@@ -208,6 +232,7 @@ CATALOG: dict[str, Cause] = {
             "acc",
             "velocity",
             "acceleration residual proportional to the velocity, opposing it",
+            separated_by=(("quadratic_drag", "steady legs at several speeds (1 to 5 m/s)"),),
         ),
         Cause(
             "thrust_lag",

@@ -150,7 +150,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     for eff, why in d.untestable:
         print(f"sysid diagnose: cannot test {eff}: {why}", file=sys.stderr)
     print(f"wrote {rep['json']}, {rep['md']}, {paths['emulator']}, {paths['vehicle']}")
-    if d.selection is None and d.untestable:
+    if d.verdict == "untested":
         return EXIT_NOTHING_TESTABLE
     return EXIT_OK
 

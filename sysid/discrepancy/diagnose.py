@@ -18,10 +18,12 @@ from typing import Any, Literal
 
 import numpy as np
 from scipy import stats
+from scipy.optimize import minimize_scalar
 
 from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig, EmulatorConfig
-from sysid.discrepancy.catalog import CATALOG, GATES, Gates
+from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, GATES, Gates
+from sysid.discrepancy.checks import ChannelCheck, check_channel, extension_hint, resolvable
 from sysid.discrepancy.data import (
     FloatArray,
     LogInput,
@@ -31,7 +33,12 @@ from sysid.discrepancy.data import (
     prepare_all,
     window_mean,
 )
-from sysid.discrepancy.fitting import ACC_CHANNELS, ATT_CHANNELS, POS_CHANNELS, Evaluator
+from sysid.discrepancy.fitting import (
+    ACC_CHANNELS,
+    ATT_CHANNELS,
+    POS_CHANNELS,
+    Evaluator,
+)
 from sysid.discrepancy.floor import noise_floor
 from sysid.discrepancy.model import (
     AXES,
@@ -45,12 +52,26 @@ from sysid.discrepancy.model import (
     wind_acc,
 )
 from sysid.discrepancy.selection import Problem, Selection, Selector, primary_channels
-from sysid.discrepancy.stats import autocorr, confidence_band, crosscorr, fit_percent, regime_table
-from sysid.discrepancy.testability import assess
+from sysid.discrepancy.stats import (
+    autocorr,
+    confidence_band,
+    crosscorr,
+    effective_size,
+    fit_percent,
+    regime_table,
+)
+from sysid.discrepancy.testability import Testability, assess
 
 logger = logging.getLogger(__name__)
 
-Verdict = Literal["discrepancy", "none", "ambiguous"]
+Verdict = Literal["discrepancy", "none", "ambiguous", "unexplained", "untested"]
+"""``none``: every channel's residual passes the checks of :mod:`.checks` (white,
+uncorrelated with its input, at the noise floor) and nothing passes the gates;
+``discrepancy``: one or more named causes pass every gate; ``ambiguous``: the strongest finding
+has a rival the data cannot tell from it; ``unexplained``: residuals fail their checks but no
+catalogued cause passes (the report names the channels, the signature left and the kind of
+model extension to try); ``untested``: the data cannot test the causes (why, and what flight
+would)."""
 CHANNELS: tuple[str, ...] = ATT_CHANNELS + ACC_CHANNELS + POS_CHANNELS
 CORR_INPUT = {
     "roll": "roll_cmd",
@@ -64,11 +85,18 @@ CORR_INPUT = {
 
 @dataclass(frozen=True, slots=True)
 class DiagnoseOptions:
-    """``gates`` of the selection, ``prep`` of the logs, ``seed`` of the bootstrap."""
+    """``gates`` of the selection, ``prep`` of the logs, ``seed`` of the bootstrap, ``causes``
+    the catalog's causes to consider (None: all)."""
 
     gates: Gates = GATES
     prep: PrepOptions = field(default_factory=PrepOptions)
     seed: int = 0
+    causes: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        bad = [c for c in self.causes or () if c not in CATALOG]
+        if bad:
+            raise ValueError(f"causes {bad}: unknown; allowed {list(CAUSE_NAMES)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,6 +138,14 @@ class Diagnosis:
     effects: EffectsConfig | None
     log: list[str] = field(default_factory=list)
     selector: Selector | None = None
+    checks: dict[str, ChannelCheck] = field(default_factory=dict)
+    """Residual checks per channel on the validation logs, with the extended model."""
+    power: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Per channel: effective samples, the smallest effect resolvable, the effect shown."""
+    reason: list[str] = field(default_factory=list)
+    """Why the verdict (untested: what is missing; unexplained: what is left and what to try)."""
+    timing_offset: float = 0.0
+    """The delay change [s] within the timing resolution fitted for the checks (a nuisance)."""
 
     @property
     def top(self) -> Finding | None:
@@ -251,25 +287,39 @@ class _Run:
                 notes.append(f"log {tr.name}: {tr.timing.describe()}")
         ctx = make_context(v, self.effects, self.train) if self.train else None
         tracks = {"train": self.train, "validate": self.validate, "holdout": self.holdout}
+        if self.opts.causes is not None:
+            left = tuple(c for c in T.testable if c not in self.opts.causes)
+            T = dataclasses.replace(
+                T,
+                testable=tuple(c for c in T.testable if c in self.opts.causes),
+                untestable=(*T.untestable, *((c, "not considered (excluded by the caller)")
+                                              for c in left)),
+            )  # fmt: skip
+        power: dict[str, dict[str, float]] = {}
+        if ctx is not None and T.testable:
+            T, power = self._power(T, ctx, P0)
         if ctx is None or not T.testable:
+            reasons = sorted({why for _, why in T.untestable})
             return Diagnosis(
-                "none",
-                [],
-                [],
-                list(T.untestable),
-                notes,
-                [],
-                {},
-                {},
-                {},
-                P0,
-                dict(P0),
-                ctx,
-                tracks,
-                None,
-                self.rejected,
-                v,
-                self.effects,
+                verdict="untested",
+                findings=[],
+                ambiguous=[],
+                untestable=list(T.untestable),
+                notes=notes,
+                parameter_updates=[],
+                fit={},
+                regimes={},
+                correlation={},
+                nominal=P0,
+                extended=dict(P0),
+                ctx=ctx,
+                tracks=tracks,
+                selection=None,
+                rejected=self.rejected,
+                vehicle=v,
+                effects=self.effects,
+                power=power,
+                reason=reasons,
             )
         prob = Problem(
             train=self.train,
@@ -291,12 +341,19 @@ class _Run:
         findings = self._findings(selector, sel, prob, P_ext)
         pairs = {(min(f.effect, r), max(f.effect, r)) for f in findings for r in f.rivals}
         ambiguous = sorted(pairs)
-        if not findings:
-            verdict: Verdict = "none"
-        elif findings[0].rivals:
-            verdict = "ambiguous"
+        checks, offset = self._checks(ctx, P_ext, T, prob)
+        failing = [c for c, k in checks.items() if not k.passed]
+        reason = [
+            f"{c}: {'; '.join(checks[c].signature) or 'residual coloured or above the floor'}"
+            f" -> try: {extension_hint(c, checks[c].signature)}"
+            for c in failing
+        ]
+        if findings:
+            verdict: Verdict = "ambiguous" if findings[0].rivals else "discrepancy"
+        elif failing:
+            verdict = "unexplained"
         else:
-            verdict = "discrepancy"
+            verdict = "none"
         chans = (*T.axes, *T.acc_channels)
         pos = POS_CHANNELS if T.acc_channels == ACC_CHANNELS and len(T.axes) == 2 else ()
         fit = self._fit_table(ctx, P0, P_ext, (*chans, *pos), selector)
@@ -323,7 +380,91 @@ class _Run:
             effects=self.effects,
             log=sel.log,
             selector=selector,
+            checks=checks,
+            power=power,
+            reason=reason,
+            timing_offset=offset,
         )
+
+    def _power(
+        self, T: Testability, ctx: Context, P0: Mapping[str, float]
+    ) -> tuple[Testability, dict[str, dict[str, float]]]:
+        """Can the training data resolve a cause of each sub-model? (:func:`.checks.resolvable`
+        on the simulation as given.) A sub-model none of whose channels can is untested."""
+        K = max(len(T.testable), 1)
+        alpha = self.opts.gates.alpha / K
+        groups = {"attitude": T.axes, "acc": T.acc_channels}
+        power: dict[str, dict[str, float]] = {}
+        why: dict[str, str] = {}
+        airborne = sum(tr.duration for tr in self.train)
+        for group, chans in groups.items():
+            if not chans:
+                continue
+            r = Evaluator(self.train, ctx, chans).residuals(P0)
+            lines = []
+            ok_any = False
+            for c in chans:
+                e = r.cat(c)
+                n_eff = effective_size(r.e[c], self.opts.gates.neff_max_lag)
+                rms = float(np.sqrt(np.mean(e * e))) if len(e) else 0.0
+                floor = noise_floor(self.train, c)
+                if not math.isfinite(floor):
+                    ok_any = True
+                    continue
+                ok, d_min = resolvable(n_eff, rms, floor, alpha)
+                shown = math.sqrt(max(rms * rms - floor * floor, 0.0))
+                power[c] = {"n_eff": n_eff, "resolvable_rms": d_min, "shown_rms": shown,
+                            "floor": floor}  # fmt: skip
+                ok_any = ok_any or ok
+                need = d_min**2 / max(shown, floor) ** 2 * airborne
+                lines.append(
+                    f"{c}: {n_eff:.0f} effective samples resolve effects of RMS >= {d_min:.3g} "
+                    f"(80 % power), the data show {shown:.3g} over a noise floor of {floor:.3g}; "
+                    f"fly about {need:.0f} s airborne"
+                )
+            if not ok_any:
+                for cause in T.testable:
+                    if CATALOG[cause].group == group:
+                        why[cause] = "the data cannot resolve it: " + "; ".join(lines)
+        if not why:
+            return T, power
+        testable = tuple(c for c in T.testable if c not in why)
+        untestable = tuple(
+            sorted((*T.untestable, *why.items()), key=lambda x: CAUSE_NAMES.index(x[0]))
+        )
+        return dataclasses.replace(T, testable=testable, untestable=untestable), power
+
+    def _checks(
+        self, ctx: Context, P: Mapping[str, float], T: Testability, prob: Problem
+    ) -> tuple[dict[str, ChannelCheck], float]:
+        """Residual checks on the validation logs (:mod:`.checks`) of the extended model, its
+        delay refitted within the commands' timing resolution (a constant timing offset of the
+        logs is not the vehicle's, nor a defect of the simulation)."""
+        Q = dict(P)
+        res = prob.timing_resolution
+        offset = 0.0
+        if res > 0.0 and T.axes:
+            ev = Evaluator(self.train, ctx, T.axes)
+            d0 = P["delay"]
+
+            def sse(d: float) -> float:
+                r = ev.residuals({**Q, "delay": d})
+                return sum(r.sse(c) for c in T.axes)  # both axes in rad
+
+            opt = minimize_scalar(sse, bounds=(max(d0 - res, 0.0), d0 + res), method="bounded",
+                                  options={"xatol": 1e-4})  # fmt: skip
+            Q["delay"] = float(opt.x)
+            offset = Q["delay"] - d0
+        out: dict[str, ChannelCheck] = {}
+        for c in (*T.axes, *T.acc_channels):
+            y, e, u = _series(self.validate, Q, ctx, c)
+            if len(e) < 10:
+                continue
+            _, reg = _regime_samples(self.validate, Q, ctx, c)
+            h = self.validate[0].h * (1 if c in AXES else self.validate[0].window)
+            floor = prob.floors.get(c, math.nan)
+            out[c] = check_channel(c, y, e, u, floor, h, reg, self.opts.gates.practical_floor)
+        return out, offset
 
     def _findings(
         self, selector: Selector, sel: Selection, prob: Problem, P_ext: Mapping[str, float]
@@ -453,7 +594,7 @@ class _Run:
         for c in chans:
             entry: dict[str, Any] = {"input": CORR_INPUT[c], "lags": list(range(lag + 1))}
             for which, P in (("before", P0), ("after", P1a)):
-                e, u = _series(trs, P, ctx, c)
+                _, e, u = _series(trs, P, ctx, c)
                 if len(e) < lag + 5:
                     continue
                 entry[f"auto_{which}"] = autocorr(e, lag).tolist()
@@ -477,8 +618,9 @@ def _with_tau(prep: PrepOptions, tau: float) -> PrepOptions:
 
 def _series(
     trs: Sequence[Track], P: Mapping[str, float], ctx: Context, c: str
-) -> tuple[FloatArray, FloatArray]:
-    """A channel's residual and its input, concatenated over segments (for correlations)."""
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A channel's measurement, residual and input, concatenated over segments."""
+    ys: list[FloatArray] = []
     es: list[FloatArray] = []
     us: list[FloatArray] = []
     for tr in trs:
@@ -487,6 +629,7 @@ def _series(
             for a, b in tr.segments:
                 sl = slice(a + 1, b)
                 m = tr.att_mask[sl]
+                ys.append(tr.cols[c][sl][m])
                 es.append((tr.cols[c][sl] - sim[sl])[m])
                 us.append(tr.cols[CORR_INPUT[c]][sl][m])
         else:
@@ -494,11 +637,12 @@ def _series(
                 continue
             i = ACC_CHANNELS.index(c)
             meas, pred = acc_windows(tr, P, ctx)
+            ys.append(meas[:, i])
             es.append(meas[:, i] - pred[:, i])
             us.append(tr.cols[CORR_INPUT[c]][tr.win_start])
     if not es:
-        return np.zeros(0), np.zeros(0)
-    return np.concatenate(es), np.concatenate(us)
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    return np.concatenate(ys), np.concatenate(es), np.concatenate(us)
 
 
 def _regime_samples(

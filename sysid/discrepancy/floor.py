@@ -24,9 +24,11 @@ import numpy as np
 
 from sysid.discrepancy.data import FloatArray, Track
 
-FLOOR_RATIO = 1.25
-"""Residual RMS up to this multiple of the floor is at the floor (a model error of at most
-0.75 of the noise's standard deviation)."""
+FLOOR_RATIO = math.sqrt(2.0)
+"""Residual RMS up to this multiple of the floor is at the floor: a model error (the RMS in
+excess of the floor) at most as large as the noise, the size the bank calibrates its hidden
+effects to; the floor estimate itself is uncertain by some 20 % (a log resampled by linear
+interpolation has less high-frequency noise than its sensor)."""
 
 _ACC_COLUMN = {"acc_x": ("vx", "ax"), "acc_y": ("vy", "ay"), "acc_z": ("vz", "az")}
 

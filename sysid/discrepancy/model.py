@@ -315,7 +315,9 @@ def _initial_rate(y: FloatArray, i0: int, i1: int, h: float) -> float:
 def _second_order_free(
     tr: Track, y_meas: FloatArray, ch: _Changes, c2: float, tau: float
 ) -> FloatArray:
-    """Second-order replay without rate limit: exact per step, as a two-pole filter."""
+    """Second-order replay without rate limit: exact per step, as a two-pole filter; the
+    initial rate of each segment (the loop's hidden state) is fitted by least squares, as the
+    response is linear in it."""
     n = len(y_meas)
     h = tr.h
     Phi, Gam = _second_order_step(c2, tau, np.array([h]))
@@ -327,21 +329,33 @@ def _second_order_free(
         np.add.at(g, ch.step, ch.delta[:, None] * G_u[inv])
     tr_f = float(F[0, 0] + F[1, 1])
     det = float(F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0])
+    den = [1.0, -tr_f, det]
     out = np.full(n, np.nan)
     for i0, i1 in tr.segments:
         y0 = float(y_meas[i0])
-        v0 = _initial_rate(y_meas, i0, i1, h)
         out[i0] = y0
-        if i1 - i0 < 2:
+        if i1 - i0 < 3:
             continue
-        y1 = F[0, 0] * y0 + F[0, 1] * v0 + g[i0, 0]
-        out[i0 + 1] = y1
-        if i1 - i0 > 2:
-            # y_{i+2} = tr y_{i+1} - det y_i + g1_{i+1} - F22 g1_i + F12 g2_i
-            f = g[i0 + 1 : i1 - 1, 0] - F[1, 1] * g[i0 : i1 - 2, 0] + F[0, 1] * g[i0 : i1 - 2, 1]
-            den = [1.0, -tr_f, det]
-            zi = lfiltic([1.0], den, [y1, y0])
-            out[i0 + 2 : i1] = lfilter([1.0], den, f, zi=zi)[0]
+        # the response to the inputs from rest at 0, and to a unit initial angle and rate
+        m = i1 - i0 - 1
+        f = g[i0 + 1 : i1 - 1, 0] - F[1, 1] * g[i0 : i1 - 2, 0] + F[0, 1] * g[i0 : i1 - 2, 1]
+        free = _two_pole(den, f, float(g[i0, 0]), 0.0, m)
+        unit_y = _two_pole(den, np.zeros(m - 1), float(F[0, 0]), 1.0, m)
+        unit_v = _two_pole(den, np.zeros(m - 1), float(F[0, 1]), 0.0, m)
+        # the initial state (the rate is not measured; a delay line warmed with guessed
+        # commands leaves a state error) by least squares over the segment
+        sel = tr.att_mask[i0 + 1 : i1]
+        A = np.column_stack([unit_y, unit_v])[sel]
+        r = (y_meas[i0 + 1 : i1] - free)[sel]
+        x0 = np.linalg.lstsq(A, r, rcond=None)[0] if len(r) >= 2 else np.array([y0, 0.0])
+        out[i0 + 1 : i1] = free + x0[0] * unit_y + x0[1] * unit_v
+    return out
+
+
+def _two_pole(den: list[float], f: FloatArray, y1: float, y0: float, m: int) -> FloatArray:
+    """``y_1 .. y_m`` of ``y_{k+2} = -den[1] y_{k+1} - den[2] y_k + f_k`` from ``y_0, y_1``."""
+    rest = lfilter([1.0], den, f[: m - 1], zi=lfiltic([1.0], den, [y1, y0]))[0]
+    out: FloatArray = np.concatenate([[y1], rest])
     return out
 
 

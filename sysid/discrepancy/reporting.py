@@ -5,6 +5,7 @@ correlations with their confidence bands as MATLAB ``resid``, fit % before and a
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -69,25 +70,41 @@ def finding_line(f: Finding) -> str:
     )
 
 
+def _floors(d: Diagnosis) -> str:
+    return ", ".join(
+        f"{c} fit {k.fit:.1f} % (noise floor {k.fit_floor:.1f} %)" for c, k in d.checks.items()
+    )
+
+
 def summary_line(d: Diagnosis) -> str:
-    """The one-line finding on top of report.md."""
+    """The one-line verdict on top of report.md (starts with the verdict's word)."""
+    tested = len(CATALOG) - len(d.untestable)
+    extra = f"; {len(d.untestable)} could not be tested" if d.untestable else ""
+    if d.verdict == "untested":
+        return "Untested: " + " | ".join(d.reason or ["no usable data"])
     if d.verdict == "none":
-        if len(d.untestable) >= len(CATALOG):
-            return "Nothing could be tested: " + d.untestable[0][1]
-        tested = len(CATALOG) - len(d.untestable)
-        extra = f"; {len(d.untestable)} could not be tested" if d.untestable else ""
         return (
-            "No discrepancy: the simulation explains the measured flights within the noise "
-            f"({tested} causes tested{extra})."
+            "None: no discrepancy; every channel's residual is white, uncorrelated with its "
+            f"input and at the noise floor ({_floors(d)}); {tested} causes tested{extra}."
+        )
+    if d.verdict == "unexplained":
+        return (
+            f"Unexplained: no catalogued cause passes the gates ({tested} tested{extra}), but "
+            + " | ".join(d.reason)
         )
     top = d.findings[0]
+    left = [c for c, k in d.checks.items() if not k.passed]
+    residue = f"; residue left on {', '.join(left)}" if left else ""
     if d.verdict == "ambiguous":
+        flights = [CATALOG[top.effect].separating_flight(r) for r in top.rivals]
+        sep = "; ".join(f for f in flights if f)
         return (
             f"Ambiguous: {top.effect} or {' or '.join(top.rivals)} explain the data equally "
-            f"well (best: {finding_line(top)})"
+            f"well (best: {finding_line(top)}){residue}"
+            + (f"; to separate them fly {sep}" if sep else "")
         )
     more = f" (+{len(d.findings) - 1} more)" if len(d.findings) > 1 else ""
-    return f"Discrepancy: {finding_line(top)}{more}"
+    return f"Discrepancy: {finding_line(top)}{more}{residue}"
 
 
 def report_dict(
@@ -122,6 +139,12 @@ def report_dict(
             "parameter_updates": d.parameter_updates,
             "ambiguous": [list(p) for p in d.ambiguous],
             "untestable": [{"effect": e, "reason": r} for e, r in d.untestable],
+            "reason": d.reason,
+            "checks": {
+                c: {**dataclasses.asdict(k), "passed": k.passed} for c, k in d.checks.items()
+            },
+            "power": d.power,
+            "timing_offset_within_resolution": d.timing_offset,
             "notes": d.notes,
             "fit": d.fit,
             "gain": gain,
@@ -297,11 +320,47 @@ def report_md(d: Diagnosis, rep: Mapping[str, Any], plots: Sequence[str]) -> str
             rows,
         )
         L.append("")
+    if d.checks:
+        L.append("## Residual checks (validation logs, extended model)")
+        L.append("")
+        L.append(
+            "White: autocorrelation within the band at lags 1-25 (acceleration: from lag 2, lag 1 "
+            "down to -0.5); uncorrelated: cross-correlation with the input within the band (the 99 "
+            "% band, or the correlation whose explained part is below half a noise floor); at "
+            "the floor: RMS within 1.41 noise floors (a model error no larger than the noise; "
+            "the floor is estimated from the data)."
+        )
+        L.append("")
+        rows = [
+            [c, f"{k.rms:.3g}", f"{k.floor:.3g}", f"{k.fit:.1f} / {k.fit_floor:.1f}",
+             f"{k.auto_max:.2f}", f"{k.cross_max:.2f}", f"{k.band:.2f}",
+             "pass" if k.passed else "FAIL", "; ".join(k.signature) or "-"]
+            for c, k in d.checks.items()
+        ]  # fmt: skip
+        L += _table(
+            ["channel", "RMS", "noise floor", "fit / floor fit %", "max autocorr",
+             "max cross-corr", "band", "checks", "signature left"],
+            rows,
+        )  # fmt: skip
+        if d.timing_offset:
+            L.append("")
+            L.append(
+                f"Checked with the delay moved by {1000 * d.timing_offset:+.1f} ms, within the "
+                "commands' timing resolution (a constant timing offset of the logs)."
+            )
+        L.append("")
+    if d.reason and d.verdict in ("unexplained", "untested"):
+        L.append("## Why " + d.verdict)
+        L.append("")
+        L += [f"- {r}" for r in d.reason]
+        L.append("")
     if d.ambiguous:
         L.append("## Ambiguous")
         L.append("")
         for one, other in d.ambiguous:
-            L.append(f"- {one} / {other}: the data do not tell them apart.")
+            flight = CATALOG[one].separating_flight(other)
+            more = f" A flight that would: {flight}." if flight else ""
+            L.append(f"- {one} / {other}: the data do not tell them apart.{more}")
         L.append("")
     if d.untestable:
         L.append("## Causes that could not be tested")

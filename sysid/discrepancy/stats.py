@@ -149,7 +149,11 @@ def block_bootstrap_gain(
 ) -> BootGain:
     """Fit % of the residuals ``e0`` (before) and ``e1`` (after) on the measurement ``y`` (rows
     are samples), and the standard deviation of the gain under a moving-block bootstrap (blocks
-    of ``block`` rows, resampled with replacement: keeps the residuals' autocorrelation)."""
+    of ``block`` rows, resampled with replacement: keeps the residuals' autocorrelation).
+
+    The replicates keep the whole sample's normalisation ``||y - mean(y)||``: the fit is a
+    residual norm on a fixed scale, and a signal that hardly varies (a hover) would otherwise
+    make the replicates' fits, and so the spread, explode."""
     n = len(y)
     before = fit_percent(y, e0)
     after = fit_percent(y, e1)
@@ -158,10 +162,16 @@ def block_bootstrap_gain(
     nb = math.ceil(n / block)
     starts_all = rng.integers(0, n - block + 1, size=(samples, nb))
     offs = np.arange(block)
+    yc = y - y.mean(axis=0)
+    den = float(np.sqrt(np.sum(yc * yc)))
+    if den == 0.0 or not math.isfinite(den):
+        return BootGain(before, after, after - before, float("inf"))
     gains = np.empty(samples)
     for s in range(samples):
         idx = (starts_all[s][:, None] + offs[None, :]).ravel()[:n]
-        gains[s] = fit_percent(y[idx], e1[idx]) - fit_percent(y[idx], e0[idx])
+        n0 = float(np.sqrt(np.sum(e0[idx] ** 2)))
+        n1 = float(np.sqrt(np.sum(e1[idx] ** 2)))
+        gains[s] = 100.0 * (n0 - n1) / den
     return BootGain(before, after, after - before, float(np.std(gains)))
 
 

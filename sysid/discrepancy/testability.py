@@ -15,14 +15,14 @@ import numpy as np
 from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES
 from sysid.discrepancy.data import Track
 
-MIN_TRAIN_S = 10.0
-"""Airborne training time [s] below which nothing is tested."""
-MIN_VALIDATE_S = 3.0
-"""Airborne validation time [s] below which nothing is tested (the gates need it)."""
+MIN_VALIDATE_S = 2.0
+"""Airborne validation time [s] below which nothing is tested (the bootstrap of the validation
+gain needs two of its 1 s blocks). How much *training* data a cause needs is not a fixed time:
+it depends on the effect the data show (:func:`.checks.resolvable`, applied by diagnose)."""
 MIN_CMD_STD_DEG = 0.5
 """Attitude command spread [deg] below which an axis is unexcited."""
-MIN_WINDOWS = 50
-"""Acceleration windows (0.1 s each) below which the translational model is not tested."""
+MIN_WINDOWS = 10
+"""Acceleration windows (0.1 s each) below which the translational model cannot be fitted."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,12 +46,9 @@ def assess(
     """Decide per cause (see the module docstring). ``radius`` [m] is the vehicle's radius."""
     why: dict[str, str] = {}
     notes: list[str] = []
-    t_train = sum(tr.duration for tr in train)
     t_val = sum(tr.duration for tr in validate)
     if not train:
         return _none("no usable training log (none airborne)")
-    if t_train < MIN_TRAIN_S:
-        return _none(f"training data too short: {t_train:.1f} s airborne < {MIN_TRAIN_S:.0f} s")
     if not validate:
         return _none("no usable validation log (none airborne): the gates need one")
     if t_val < MIN_VALIDATE_S:
@@ -114,11 +111,11 @@ def assess(
         first = next(tr for tr in train if "thrust_cmd" not in tr.measured)
         for c in acc_causes:
             why[c] = f"the thrust model has no input: {first.why_missing('thrust_cmd')}"
-    elif n_win < MIN_WINDOWS or n_win_val < 10:
+    elif n_win < MIN_WINDOWS or n_win_val < MIN_WINDOWS // 2:
         for c in acc_causes:
             why[c] = (
                 f"too few unsaturated airborne acceleration windows ({n_win} training, "
-                f"{n_win_val} validation; need {MIN_WINDOWS} and 10)"
+                f"{n_win_val} validation; need {MIN_WINDOWS} and {MIN_WINDOWS // 2})"
             )
     else:
         acc_channels.append("acc_z")
