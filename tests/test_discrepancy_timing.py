@@ -10,18 +10,23 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.config import load_vehicle
 from companion.telemetry.flightlog import FlightLog
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare
+from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
+from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
 from sysid.discrepancy.timing import change_samples, command_timing, infer_timing, interval_mean
 
 H = 0.02
+VEH = "hovergames_sim.toml"
 T_CTRL = 0.05
 
 
@@ -112,3 +117,21 @@ def test_replay_with_reconstructed_instants_is_exact() -> None:
         assert m.sum() > 1000
         err[mode] = float(np.sqrt(np.mean((sim[m] - y[m]) ** 2)))
     assert err["infer"] < 1e-6 < 1e-3 < err["grid"], err
+
+
+def test_a_logger_jitters_drops_and_repeats_rows_and_the_log_comes_back_on_its_grid() -> None:
+
+    vehicle = load_vehicle(
+        Path(__file__).resolve().parents[1] / "config/vehicle/hovergames_sim.toml"
+    )
+    spec = FlightSpec(duration=10.0, control_period=0.05, control_phase=0.0125)
+    log, _ = fly(truth_from_vehicle(vehicle), vehicle, np.random.default_rng(1), spec)
+    cmd = log.column("roll_cmd")
+    gaps = np.diff(np.flatnonzero(np.diff(cmd) != 0.0))
+    assert np.mean(np.isin(gaps, [2, 3])) > 0.95  # a 20 Hz clock held on the 50 Hz grid
+    out = degrade(log, np.random.default_rng(2), LoggerTiming(0.001, 0.05, 0.05))
+    assert out.dt == pytest.approx(H) and abs(len(out) - len(log)) <= 2  # ends jitter too
+    held = set(np.round(out.column("roll_cmd"), 12).tolist())
+    assert held <= set(np.round(cmd, 12).tolist())  # commands held, never interpolated
+    with pytest.raises(ValueError, match="jitter"):
+        LoggerTiming(jitter_s=0.01)

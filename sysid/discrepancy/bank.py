@@ -3,7 +3,7 @@
     python -m sysid.discrepancy.bank --seeds N [--k 1.0] [--jobs 2] [--effects NAME...]
                                      [--no-clean] [--json FILE]
 
-Seed ``s`` hides ``CAUSE_NAMES[s % 16]`` (so every cause gets the same share); its shape (axis,
+Seed ``s`` hides ``CAUSE_NAMES[s % 17]`` (so every cause gets the same share); its shape (axis,
 sign, position, ...) is drawn from physical ranges with ``np.random.default_rng(s)``, its
 magnitude is set so that the **effect size** (RMS of the residual it leaves in the simulation
 as given, on noise-free training flights, on its own channel) is ``k`` times that channel's
@@ -34,7 +34,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -54,8 +54,10 @@ from sysid.discrepancy.catalog import CAUSE_NAMES
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare
 from sysid.discrepancy.diagnose import DiagnoseOptions, Diagnosis, diagnose
 from sysid.discrepancy.fitting import Evaluator
+from sysid.discrepancy.logtiming import degrade
 from sysid.discrepancy.model import hover_command, make_context, nominal_params
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
+from sysid.discrepancy.timing import TimingMode
 
 REPO = Path(__file__).resolve().parents[2]
 VEHICLE = REPO / "config" / "vehicle" / "hovergames_sim.toml"
@@ -63,6 +65,13 @@ NOISE = {"position": 0.005, "velocity": 0.01, "attitude": 0.003}
 ACC_NOISE = math.sqrt(2.0) * NOISE["velocity"] / (5 * 0.02)
 SOC = {"train": (1.0, 0.6, 0.3), "validate": (0.8, 0.5), "holdout": (0.4,)}
 PHYSICS_DT = 0.0025  # [s] the emulator step the flights use (its delay is a whole number of them)
+CONTROL_PERIOD = 0.05  # [s] the controller clock of the logged source (20 Hz)
+Source = Literal["emulator", "logged"]
+SOURCES: tuple[Source, ...] = ("emulator", "logged")
+"""Where the flights come from: ``emulator``: the emulator's physics flown by the synthetic
+controller at the log rate, logged exactly (commands stamped on the grid); ``logged``: the same
+physics, a 20 Hz controller at a random phase, and a real logger's timing (stamp jitter,
+dropped and repeated rows, read back through the CSV path: :mod:`.logtiming`)."""
 CHANNEL_OF = {
     "delay": "att",
     "attitude_gain": "att",
@@ -328,6 +337,7 @@ def _flights(
     noise: bool,
     which: Sequence[str] = ("train", "validate", "holdout"),
     duration: float = 45.0,
+    source: Source = "emulator",
 ) -> tuple[dict[str, list[LogInput]], dict[str, list[dict[str, np.ndarray]]]]:
     logs: dict[str, list[LogInput]] = {}
     truths: dict[str, list[dict[str, np.ndarray]]] = {}
@@ -355,7 +365,12 @@ def _flights(
                 spec = dataclasses.replace(spec, payload_events=events)
                 wind = hidden.wind(s)
             rng = np.random.default_rng([seed, k])
+            if source == "logged":  # a 20 Hz controller at a random phase, a real logger
+                phase = PHYSICS_DT * int(rng.integers(0, round(CONTROL_PERIOD / PHYSICS_DT)))
+                spec = dataclasses.replace(spec, control_period=CONTROL_PERIOD, control_phase=phase)
             log, tru = fly(truth, vehicle, rng, spec, wind, PHYSICS_DT)
+            if source == "logged" and noise:
+                log = degrade(log, rng)
             logs.setdefault(part, []).append(LogInput(f"{part}{k}_soc{soc:g}", log))
             truths.setdefault(part, []).append(tru)
     return logs, truths
@@ -383,12 +398,13 @@ def make_case(
     k: float = 1.0,
     vehicle: VehicleParams | None = None,
     duration: float = 45.0,
+    source: Source = "emulator",
 ) -> Case:
     """The logs of one case: ``effect`` ("clean" for none) hidden at ``k`` times the noise,
-    flights of ``duration`` [s]."""
+    flights of ``duration`` [s], from ``source`` (:data:`SOURCES`)."""
     vehicle = vehicle or load_vehicle(VEHICLE)
     if effect == "clean":
-        logs, _ = _flights(vehicle, None, 0.0, seed, True, duration=duration)
+        logs, _ = _flights(vehicle, None, 0.0, seed, True, duration=duration, source=source)
         return Case(
             effect, seed, logs["train"], logs["validate"], logs["holdout"], {}, 0.0, 0.0, 0.0, {}
         )
@@ -399,7 +415,7 @@ def make_case(
     lo, hi = hidden.s_range
 
     def size(s: float) -> float:
-        logs, _ = _flights(vehicle, hidden, s, seed, False, ("train",), duration)
+        logs, _ = _flights(vehicle, hidden, s, seed, False, ("train",), duration, source)
         return effect_size(vehicle, logs["train"], ch)
 
     # bisection in log magnitude (the size is monotone in the magnitude)
@@ -420,7 +436,7 @@ def make_case(
                 b = m
         s = math.exp(0.5 * (a + b))
     reached = size(s)
-    logs, truths = _flights(vehicle, hidden, s, seed, True, duration=duration)
+    logs, truths = _flights(vehicle, hidden, s, seed, True, duration=duration, source=source)
     expected = hidden.param(s)
     if effect == "wind":
         w = np.concatenate([np.hypot(t["wind_x"], t["wind_y"]) for t in truths["train"]])
@@ -543,17 +559,19 @@ def score(case: Case, d: Diagnosis, seconds: float) -> Outcome:
     )
 
 
-def run_case(effect: str, seed: int, k: float) -> Outcome:
-    """Make, diagnose and score one case."""
+def run_case(effect: str, seed: int, k: float, source: Source = "emulator") -> Outcome:
+    """Make, diagnose and score one case (the emulator source's commands are stamped on the
+    grid; the logged source's timing is inferred, as for any real log)."""
     vehicle = load_vehicle(VEHICLE)
-    case = make_case(effect, seed, k, vehicle)
+    case = make_case(effect, seed, k, vehicle, source=source)
     t0 = time.perf_counter()
-    opts = DiagnoseOptions(seed=seed, prep=PrepOptions(timing="grid"))  # commands on the grid
+    timing: TimingMode = "grid" if source == "emulator" else "infer"
+    opts = DiagnoseOptions(seed=seed, prep=PrepOptions(timing=timing))
     d = diagnose(vehicle, case.train, case.validate, holdout=case.holdout, options=opts)
     return score(case, d, time.perf_counter() - t0)
 
 
-def _run(args: tuple[str, int, float]) -> Outcome:
+def _run(args: tuple[str, int, float, Source]) -> Outcome:
     return run_case(*args)
 
 
@@ -604,20 +622,21 @@ def confusion(outcomes: Sequence[Outcome]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sysid.discrepancy.bank", description=__doc__)
-    p.add_argument("--seeds", type=int, default=32, help="number of seeds (cases per effect: N/16)")
+    p.add_argument("--seeds", type=int, default=32, help="number of seeds (cases per effect: N/17)")
     p.add_argument("--first", type=int, default=0, help="first seed")
     p.add_argument("--k", type=float, default=1.0, help="effect size in noise standard deviations")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--effects", nargs="+", default=None, choices=CAUSE_NAMES)
     p.add_argument("--no-clean", action="store_true", help="skip the clean controls")
     p.add_argument("--json", type=Path, default=None, help="write the outcomes here")
+    p.add_argument("--source", choices=SOURCES, default="emulator", help="flights' source")
     args = p.parse_args(argv)
     effects = args.effects or list(CAUSE_NAMES)
-    jobs: list[tuple[str, int, float]] = []
+    jobs: list[tuple[str, int, float, Source]] = []
     for s in range(args.first, args.first + args.seeds):
-        jobs.append((effects[s % len(effects)], s, args.k))
+        jobs.append((effects[s % len(effects)], s, args.k, args.source))
         if not args.no_clean:
-            jobs.append(("clean", s, args.k))
+            jobs.append(("clean", s, args.k, args.source))
     t0 = time.perf_counter()
     if args.jobs > 1:
         import multiprocessing as mp
@@ -644,7 +663,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
     outcomes.sort(key=lambda o: (o.seed, o.effect))
     print(
-        f"# discrepancy bank: {args.seeds} seeds from {args.first}, k = {args.k} noise sd, "
+        f"# discrepancy bank ({args.source}): {args.seeds} seeds from {args.first}, "
+        f"k = {args.k} noise sd, "
         f"{time.perf_counter() - t0:.0f} s wall"
     )
     print(confusion(outcomes))

@@ -72,6 +72,9 @@ BASE_KEYS: tuple[str, ...] = (
     "c2_pitch",
 )
 AXES: tuple[str, ...] = ("roll", "pitch")
+C2_FIRST_ORDER = 1e-6
+"""``c = 1 / omega_n^2`` [s^2] below which the attitude loop is replayed as first order
+(omega_n above 1000 rad/s: no 50 Hz log tells them apart, and the exact step overflows)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,6 +269,8 @@ def simulate_axis(tr: Track, P: Params, axis: str) -> FloatArray:
     k = P[f"k_{axis}"]
     tau = P[f"tau_{axis}"]
     c2 = P.get(f"c2_{axis}", 0.0)
+    if c2 < C2_FIRST_ORDER:
+        c2 = 0.0
     target = k * u + P[f"bias_{axis}"]
     e = change_instants(tr, max(P["delay"], 0.0))
     n = len(u)

@@ -44,7 +44,9 @@ LOG_DT = 0.02  # [s] log and control period (commands change on the log grid)
 class FlightSpec:
     """What to fly. Times [s], distances [m], speeds [m/s], angles [rad], thrust [m/s^2].
 
-    ``payload_events``: (time [s], added mass [kg]) set during the flight.
+    ``payload_events``: (time [s], added mass [kg]) set during the flight;
+    ``control_period`` [s] and ``control_phase`` [s]: the controller's clock (its commands
+    change there; the log holds them on its 50 Hz grid), a whole number of physics steps.
     """
 
     duration: float = 45.0
@@ -59,6 +61,8 @@ class FlightSpec:
     dwell: tuple[float, float] = (0.2, 1.0)
     center: tuple[float, float] = (0.0, 0.0)
     payload_events: tuple[tuple[float, float], ...] = ()
+    control_period: float = LOG_DT
+    control_phase: float = 0.0
 
 
 def truth_from_vehicle(
@@ -194,62 +198,58 @@ def fly(
     events = sorted(spec.payload_events)
     rows: list[list[float]] = []
     truth_rows: list[list[float]] = []
-    for k in range(n_total):
-        t = k * LOG_DT
-        while events and events[0][0] <= t - spec.settle:
-            veh.set_payload(events.pop(0)[1])
+    n_ctrl = veh.steps_per(spec.control_period)
+    ctrl_dt = spec.control_period
+    phase = round(spec.control_phase / physics_dt)
+    cmd = InnerLoopCommand(0.0, 0.0, 0.0, 0.0)
+    for i in range(n_total * n_sub):
+        t = i * physics_dt
+        log_row = i % n_sub == 0
+        if log_row:
+            k = i // n_sub
+            t = k * LOG_DT
+            while events and events[0][0] <= t - spec.settle:
+                veh.set_payload(events.pop(0)[1])
+            m = veh.measured()
         s = veh.truth()
-        m = veh.measured()
-        p = np.array(s.p_enu)
-        v = np.array(s.v_enu)
-        p_ref, v_ref, a_ref, low = ref.at(t)
-        err = p_ref - p
-        integ = np.clip(integ + err * LOG_DT, -2.0, 2.0)
-        a_cmd = a_ref + kp * err + kd * (v_ref - v) + ki * integ
-        a_cmd[:2] = np.clip(a_cmd[:2], -6.0, 6.0)
-        a_cmd[2] = float(np.clip(a_cmd[2], -5.0, 6.0))
-        f = a_cmd + np.array([0.0, 0.0, G]) + kd_m * v
-        T_d = float(np.linalg.norm(f))
-        bx, by, bz = f / T_d
-        cy, sy = math.cos(s.yaw), math.sin(s.yaw)
-        bxp = cy * bx + sy * by
-        byp = -sy * bx + cy * by
-        phi = math.asin(max(-1.0, min(1.0, -byp)))
-        theta = math.atan2(bxp, bz)
-        excite = not low and s.p_enu[2] > 0.5
-        if excite:
-            phi += ex_roll.at(t)
-            theta += ex_pitch.at(t)
-            T_d += ex_thrust.at(t)
-        lim = math.radians(35.0)
-        roll_cmd = max(-lim, min(lim, phi / na.k_roll))
-        pitch_cmd = max(-lim, min(lim, theta / na.k_pitch))
-        yaw_rate_cmd = -2.0 * s.yaw
-        U = s.voltage
-        T_c = th.a_T * T_d + th.b_T * (U - th.U_ref) + th.T_h
-        T_c = max(0.0, min(1.0, T_c))
-        cmd = InnerLoopCommand(roll_cmd, pitch_cmd, yaw_rate_cmd, T_c)
-        if k >= n_skip:
+        if (i - phase) % n_ctrl == 0 or i == 0:
+            p = np.array(s.p_enu)
+            v = np.array(s.v_enu)
+            p_ref, v_ref, a_ref, low = ref.at(t)
+            err = p_ref - p
+            integ = np.clip(integ + err * ctrl_dt, -2.0, 2.0)
+            a_cmd = a_ref + kp * err + kd * (v_ref - v) + ki * integ
+            a_cmd[:2] = np.clip(a_cmd[:2], -6.0, 6.0)
+            a_cmd[2] = float(np.clip(a_cmd[2], -5.0, 6.0))
+            f = a_cmd + np.array([0.0, 0.0, G]) + kd_m * v
+            T_d = float(np.linalg.norm(f))
+            bx, by, bz = f / T_d
+            cy, sy = math.cos(s.yaw), math.sin(s.yaw)
+            bxp = cy * bx + sy * by
+            byp = -sy * bx + cy * by
+            phi = math.asin(max(-1.0, min(1.0, -byp)))
+            theta = math.atan2(bxp, bz)
+            excite = not low and s.p_enu[2] > 0.5
+            if excite:
+                phi += ex_roll.at(t)
+                theta += ex_pitch.at(t)
+                T_d += ex_thrust.at(t)
+            lim = math.radians(35.0)
+            roll_cmd = max(-lim, min(lim, phi / na.k_roll))
+            pitch_cmd = max(-lim, min(lim, theta / na.k_pitch))
+            U = s.voltage
+            T_c = th.a_T * T_d + th.b_T * (U - th.U_ref) + th.T_h
+            T_c = max(0.0, min(1.0, T_c))
+            cmd = InnerLoopCommand(roll_cmd, pitch_cmd, -2.0 * s.yaw, T_c)
+        if log_row and k >= n_skip:
             rows.append(
-                [
-                    t - spec.settle,
-                    *m.p_enu,
-                    *m.v_enu,
-                    m.roll,
-                    m.pitch,
-                    m.yaw,
-                    roll_cmd,
-                    pitch_cmd,
-                    yaw_rate_cmd,
-                    T_c,
-                    U,
-                ]
-            )
+                [t - spec.settle, *m.p_enu, *m.v_enu, m.roll, m.pitch, m.yaw, cmd.roll,
+                 cmd.pitch, cmd.yaw_rate, cmd.thrust, s.voltage]
+            )  # fmt: skip
             truth_rows.append(
                 [*s.p_enu, *s.v_enu, s.roll, s.pitch, s.yaw, *s.wind_acc, s.payload, s.thrust]
             )
-        for _ in range(n_sub):
-            veh.step(cmd)
+        veh.step(cmd)
     a = np.array(rows)
     names = "t x y z vx vy vz roll pitch yaw roll_cmd pitch_cmd yaw_rate_cmd thrust_cmd voltage"
     log = FlightLog({n: a[:, i] for i, n in enumerate(names.split(" "))})

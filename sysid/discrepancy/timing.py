@@ -9,18 +9,25 @@ the millisecond scale), the grid only says ``tau in (t_i - h, t_i]``.
 :func:`infer_timing` reconstructs the change instants when the controller runs on its own
 clock of period ``T`` (20 Hz setpoints on a 50 Hz log): the instants where the logged commands
 change are matched to a lattice ``phi + k T``. The frequency comes from the spectrum of the
-change indicator (its peak, or its alias about the grid's Nyquist frequency: the lower of the
-two lattices that explain every change is taken), the phase from the intersection of the
-intervals ``(t_i - h, t_i]`` (and from the samples without a change, which hold no tick). What
-the data cannot fix is a constant part of the lead: the phase interval's width. That width is
-the commands' **timing resolution**: no timing parameter (a delay, a lag) smaller than it is
-a property of the vehicle. When the commands change at (nearly) every grid instant, the
-lattice is the grid itself and the constant lead is anywhere in ``[0, h)``: resolution ``h``,
-lead taken as 0 (as identification does).
+change indicator: its strongest line, that line's alias about the grid's Nyquist frequency
+and their whole fractions are candidates, and the lowest that explains :data:`CONSISTENT` of
+the changes is taken (a clock whose period is less than twice a change's interval would
+explain any changes by chance and is not considered). The phase comes from the intersection
+of the intervals ``(t_i - h, t_i]``, widened by :data:`JITTER` for stamp jitter.
+
+The reconstruction removes the *pattern* of the leads (on a 20 Hz clock held on a 50 Hz grid
+they alternate by 10 ms); their constant part is left at the grid convention (mean lead 0, as
+identification assumes), because the data cannot fix it: the phase interval is as wide as the
+grid's common divisor with the clock, and the link between the controller and the vehicle
+adds a latency no log shows. A constant timing offset of up to one sample is therefore
+indistinguishable from a delay of the vehicle: the commands' **timing resolution** is the log
+step ``h``, and no timing parameter (a delay, a lag) that differs from the simulation's by
+less is reported as a property of the vehicle. When no clock explains the changes (they
+change at every grid instant, or jittered stamps move them by a sample), the leads are 0 and
+the resolution is ``h`` as well.
 
 A log whose setpoints are stamped on its grid (``timing="grid"``: a simulation that changes
-its commands at the log's instants, or a log resampled from setpoint timestamps) has lead 0
-and resolution 0.
+its commands at the log's instants) has lead 0 and resolution 0.
 """
 
 from __future__ import annotations
@@ -40,8 +47,12 @@ TimingKind = Literal["grid", "lattice", "unresolved"]
 COMMAND_COLUMNS = ("roll_cmd", "pitch_cmd", "thrust_cmd")
 MIN_CHANGES = 40
 """Command changes below which no controller clock is inferred."""
-CONSISTENT = 0.98
-"""Share of the changes a lattice must explain (dropped or jittered setpoints explain the rest)."""
+CONSISTENT = 0.9
+"""Share of the changes a lattice must explain (jittered, dropped or repeated rows explain the
+rest); the lowest clock frequency that does is taken (a denser lattice explains more)."""
+JITTER = 0.1
+"""Tolerance of a change's interval, as a share of the grid step on either side: stamps jitter,
+and a tick close to a grid instant shows on either side of it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,8 +85,9 @@ class CommandTiming:
                 f"{1000 * self.resolution:.1f} ms"
             )
         return (
-            "commands change at the log rate: their change instants are known only to one "
-            f"sample; timing resolution {1000 * self.resolution:.1f} ms"
+            "no controller clock explains the commands' changes (they change at the log rate, "
+            "or the stamps jitter): their instants are known to one sample; timing "
+            f"resolution {1000 * self.resolution:.1f} ms"
         )
 
 
@@ -129,9 +141,16 @@ def infer_timing(t: FloatArray, changed: NDArray[np.bool_], h: float) -> Command
     for lo in range(0, len(freqs), 256):  # chunks keep the matrix small
         z = np.exp(-2j * math.pi * np.outer(freqs[lo : lo + 256], x)).sum(axis=1)
         power[lo : lo + 256] = np.abs(z)
+    # the strongest line and its alias; the clock may be either or a whole fraction of one
+    # (a clock held on a grid shows harmonics and sub-harmonics of its frequency)
     f0 = float(freqs[int(np.argmax(power))])
+    cands = sorted(
+        {g / k for g in (f0, 2.0 * f_nyq - f0) for k in (1, 2, 3, 4) if g / k > 2.0 / span}
+    )
     best: tuple[float, float, float, float] | None = None
-    for fc in sorted((f0, 2.0 * f_nyq - f0)):  # the lower lattice first
+    for fc in cands:  # the lower lattice first
+        if (1.0 + 2.0 * JITTER) * h > 0.5 / fc:
+            break  # a lattice this dense explains any changes by chance: not informative
         fine = np.linspace(fc - 0.5 / span, fc + 0.5 / span, 201)
         cand = [(*_phase_window(tc, h, 1.0 / ff), 1.0 / ff) for ff in fine]
         cons, phase, width, T = max(cand, key=lambda c: (c[0], c[2]))
@@ -142,9 +161,10 @@ def infer_timing(t: FloatArray, changed: NDArray[np.bool_], h: float) -> Command
         return unresolved
     cons, phase, width, T = best
     # the tick in (t_i - h, t_i] of every change; changes off the lattice get the mean lead
-    tick = phase + np.floor((tc - phase) / T + 1e-9) * T
+    eps = JITTER * h
+    tick = phase + np.floor((tc + eps - phase) / T + 1e-9) * T
     lead_c = tc - tick
-    on = (lead_c >= 0.0) & (lead_c < h)
+    on = (lead_c >= -eps) & (lead_c < h + eps)
     lead_c[on] -= float(np.mean(lead_c[on]))
     lead_c[~on] = 0.0
     lead = np.zeros(n)
