@@ -59,6 +59,6 @@ def degrade(
         path = Path(tmp) / "logged.csv"
         names = list(rows)
         table = np.column_stack([rows[k] for k in names])
-        np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+        np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
         out = read_log(path, dt=None).log
     return out.resample(dt, t_start=float(np.ceil(out.t[0] / dt) * dt), t_end=float(out.t[-1]))
