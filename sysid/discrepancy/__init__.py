@@ -3,11 +3,15 @@ gain of fixing it.
 
 - :func:`diagnose` replays measured logs through the simulation (:mod:`.model`, the emulator's
   physics), compares per channel, selects causes from the :mod:`.catalog` with significance
-  gates (:mod:`.selection`) and returns a :class:`Diagnosis`;
+  gates (:mod:`.selection`), checks what is left (:mod:`.checks`) and returns a
+  :class:`Diagnosis` with one of the verdicts none, discrepancy, ambiguous, unexplained,
+  untested;
 - :func:`write_report` (report.json, report.md, plots) and :func:`write_extended` (extended
   emulator file, updated vehicle file) write it;
 - :mod:`.cli`: ``sysid diagnose``; :mod:`.synth`: synthetic flights with hidden effects;
-  :mod:`.bank`: the confusion matrix over seeds; :mod:`.real`: the real Crazyflie logs.
+  :mod:`.bank`: the confusion matrix over seeds and sources (:mod:`.logtiming`: a real
+  logger's timing); :mod:`.timing`: the commands' timeline; :mod:`.real`: the real Crazyflie
+  logs.
 """
 
 from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, PARAMETER_CAUSES, STRUCTURAL_CAUSES

@@ -2,7 +2,7 @@
 
     sysid diagnose --vehicle V.toml [--emulator E.toml] --train LOG... --validate LOG...
                    [--holdout LOG...] [--map M.toml] --out DIR [--dt 0.02] [--seed N]
-                   [--no-plots] [--force]
+                   [--timing infer|grid] [--no-plots] [--force]
 
 A LOG is any file :func:`sysid.logs.read_log` reads (MCAP, ULog, CSV with the flight-log
 header or through ``--map``), optionally with a time window ``FILE@T0:T1`` [s, log time] (e.g.
@@ -12,8 +12,9 @@ the logged setpoints are not what the vehicle flew. ``--holdout`` logs are never
 seen by the selection; they only get the final fit %.
 
 Writes ``DIR/report.json``, ``DIR/report.md``, PNG plots, ``DIR/extended_emulator.toml`` and
-``DIR/updated_vehicle.toml``. Exit codes: 0 analysis done (any verdict); 1 nothing could be
-tested (the reasons are in the report and on stderr); 2 bad arguments, configuration or log.
+``DIR/updated_vehicle.toml``. Exit codes: 0 analysis done (verdict none, discrepancy,
+ambiguous or unexplained); 1 verdict untested (the reasons are in the report and on stderr);
+2 bad arguments, configuration or log.
 
 Register in ``sysid/cli.py`` with ``sysid.discrepancy.cli.add_parser(sub)`` and dispatch
 ``args.command == "diagnose"`` to :func:`run_diagnose`; ``python -m sysid.discrepancy`` runs it
