@@ -32,7 +32,7 @@ def _case(args: tuple[str, int]) -> object:
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_bank_one_seed_per_cause_and_clean_controls() -> None:
-    jobs = [(CAUSE_NAMES[s % len(CAUSE_NAMES)], s) for s in range(200, 216)]
+    jobs = [(CAUSE_NAMES[s % len(CAUSE_NAMES)], s) for s in range(200, 200 + len(CAUSE_NAMES))]
     jobs += [("clean", s) for s in range(200, 208)]
     with mp.get_context("fork").Pool(2) as pool:
         outcomes = pool.map(_case, jobs)

@@ -84,9 +84,10 @@ class ParamSpec:
     is made from the model value ("identity", "sqrt": the ground effect is fitted as R^2,
     "inverse": the rate limit is fitted as 1 / max_rate); ``axis`` roll/pitch for per-axis
     parameters; ``relative`` bounds are multiples of the nominal value rather than absolute;
-    ``timing``: a timing quantity (a delay, a lag), which must differ from the null by more
-    than the commands' timing resolution (:mod:`.timing`): a constant timing offset of the log
-    up to one sample looks the same.
+    ``timing``: a timing quantity (a delay, a lag, a time constant), which must differ from the
+    null by more than the commands' timing resolution (:mod:`.timing`): a constant timing
+    offset of the log up to one sample looks like a delay, and command instants known only to
+    one sample smear the response like a slower time constant.
     """
 
     key: str
@@ -137,10 +138,16 @@ class Cause:
 
 
 def _att(
-    name: str, key: str, unit: str, lo: float, hi: float, tr: Transform = "identity"
+    name: str,
+    key: str,
+    unit: str,
+    lo: float,
+    hi: float,
+    tr: Transform = "identity",
+    timing: bool = False,
 ) -> tuple[ParamSpec, ...]:
     return tuple(
-        ParamSpec(f"{key}_{ax}", f"{name}_{ax}", unit, lo, hi, transform=tr, axis=ax)
+        ParamSpec(f"{key}_{ax}", f"{name}_{ax}", unit, lo, hi, transform=tr, axis=ax, timing=timing)
         for ax in ("roll", "pitch")
     )
 
@@ -174,7 +181,7 @@ CATALOG: dict[str, Cause] = {
             "attitude_time_constant",
             "parameter",
             "attitude",
-            _att("tau", "tau", "s", 0.005, 1.0),
+            _att("tau", "tau", "s", 0.005, 1.0, timing=True),
             "attitude",
             "model attitude rate",
             "roll/pitch residual in the transients only (response too fast or too slow), none "

@@ -637,20 +637,18 @@ class Selector:
     def practical(self, cand: Candidate) -> bool:
         """The practical-significance gate (:class:`~.catalog.Gates`): the validation gain
         reaches ``practical_gain``, or the fitted parameters change the channel's prediction
-        by ``practical_floor`` noise floors (RMS); a timing parameter must in any case move by
-        more than the commands' timing resolution."""
+        by ``practical_floor`` noise floors (RMS); a cause with timing parameters must in any
+        case move one of them by more than the commands' timing resolution."""
         by_key = {ps.key: ps for ps in CATALOG[cand.cause].params}
-        for k in self._ci_keys(cand.cause):
-            ps = by_key.get(k)
-            if ps is None or not ps.timing:
-                continue
-            dev = abs(cand.fit.P[k] - cand.base.P.get(k, self.prob.nominal.get(k, 0.0)))
-            if dev <= self.prob.timing_resolution:
-                cand.ci_detail[f"{k} within the timing resolution"] = (
-                    dev,
-                    self.prob.timing_resolution,
-                )
-                return False
+        res = self.prob.timing_resolution
+        devs = [
+            abs(cand.fit.P[k] - cand.base.P.get(k, self.prob.nominal.get(k, 0.0)))
+            for k in self._ci_keys(cand.cause)
+            if k in by_key and by_key[k].timing
+        ]
+        if devs and max(devs) <= res:  # no timing parameter moved by more than the resolution
+            cand.ci_detail["timing change / timing resolution"] = (max(devs), res)
+            return False
         gain = cand.gain.gain if cand.gain is not None else 0.0
         if gain >= self.gates.practical_gain:
             return True
