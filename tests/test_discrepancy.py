@@ -297,7 +297,7 @@ def test_log_window_argument() -> None:
 
 def test_cli_writes_report_and_a_loadable_extended_simulation(tmp_path: Path) -> None:
     case = _case("thrust_lag", 8)
-    paths = {}
+    paths: dict[str, list[str]] = {}
     for part in ("train", "validate", "holdout"):
         paths[part] = []
         for inp in getattr(case, part):
