@@ -39,7 +39,7 @@ from sysid.discrepancy.fitting import (
     POS_CHANNELS,
     Evaluator,
 )
-from sysid.discrepancy.floor import noise_floor
+from sysid.discrepancy.floor import noise_floor, timing_floor
 from sysid.discrepancy.model import (
     AXES,
     Context,
@@ -321,6 +321,7 @@ class _Run:
                 power=power,
                 reason=reasons,
             )
+        res = max(tr.timing.resolution for tr in (*self.train, *self.validate))
         prob = Problem(
             train=self.train,
             validate=self.validate,
@@ -330,8 +331,11 @@ class _Run:
             axes=T.axes,
             acc_channels=T.acc_channels,
             testable=T.testable,
-            timing_resolution=max(tr.timing.resolution for tr in (*self.train, *self.validate)),
-            floors={c: noise_floor(self.validate, c) for c in (*T.axes, *T.acc_channels)},
+            timing_resolution=res,
+            floors={
+                c: timing_floor(self.validate, c, P0, noise_floor(self.validate, c), res)
+                for c in (*T.axes, *T.acc_channels)
+            },
         )
         rng = np.random.default_rng(self.opts.seed)
         selector = Selector(prob, self.opts.gates, rng)

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from sysid.discrepancy.data import FloatArray, Track
+from sysid.discrepancy.model import Params, simulate_attitude
 
 FLOOR_RATIO = math.sqrt(2.0)
 """Residual RMS up to this multiple of the floor is at the floor: a model error (the RMS in
@@ -62,3 +63,21 @@ def noise_floor(tracks: Sequence[Track], channel: str) -> float:
         s = _mad_sigma([p for tr in tracks for p in _airborne(tr, acc)])
         return s / math.sqrt(tr0.window)
     return math.nan
+
+
+def timing_floor(
+    tracks: Sequence[Track], channel: str, P: Params, floor: float, resolution: float
+) -> float:
+    """The attitude floor with the commands' timing resolution [s] included (module
+    docstring); other channels and exact timing keep ``floor``."""
+    if resolution <= 0.0 or channel not in ("roll", "pitch") or not math.isfinite(floor):
+        return floor
+    rates = []
+    for tr in tracks:
+        sim = simulate_attitude(tr, P)[channel]
+        rate = np.gradient(np.nan_to_num(sim), tr.h)
+        rates.append(rate[tr.att_mask])
+    r = np.concatenate(rates) if rates else np.zeros(0)
+    if not len(r):
+        return floor
+    return math.sqrt(floor * floor + resolution * resolution / 12.0 * float(np.mean(r * r)))
