@@ -322,6 +322,8 @@ class _Run:
                 reason=reasons,
             )
         res = max(tr.timing.resolution for tr in (*self.train, *self.validate))
+        # per-change uncertainty (a lattice fixes the pattern; only its constant part is open)
+        jit = max(tr.timing.change_uncertainty for tr in self.validate)
         prob = Problem(
             train=self.train,
             validate=self.validate,
@@ -333,7 +335,7 @@ class _Run:
             testable=T.testable,
             timing_resolution=res,
             floors={
-                c: timing_floor(self.validate, c, P0, noise_floor(self.validate, c), res)
+                c: timing_floor(self.validate, c, P0, noise_floor(self.validate, c), jit)
                 for c in (*T.axes, *T.acc_channels)
             },
         )

@@ -68,8 +68,8 @@ def noise_floor(tracks: Sequence[Track], channel: str) -> float:
 def timing_floor(
     tracks: Sequence[Track], channel: str, P: Params, floor: float, resolution: float
 ) -> float:
-    """The attitude floor with the commands' timing resolution [s] included (module
-    docstring); other channels and exact timing keep ``floor``."""
+    """The attitude floor with the uncertainty [s] of each command's instant included (module
+    docstring); other channels and known instants keep ``floor``."""
     if resolution <= 0.0 or channel not in ("roll", "pitch") or not math.isfinite(floor):
         return floor
     rates = []

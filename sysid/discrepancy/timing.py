@@ -73,6 +73,12 @@ class CommandTiming:
     resolution: float
     consistency: float = 1.0
 
+    @property
+    def change_uncertainty(self) -> float:
+        """How far [s] each change instant may be off, change by change: one sample when no
+        clock explains them, 0 on a lattice (its pattern is known) or on the grid."""
+        return self.resolution if self.kind == "unresolved" else 0.0
+
     def describe(self) -> str:
         """One line for the report."""
         if self.kind == "grid":
