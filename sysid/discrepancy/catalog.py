@@ -26,7 +26,12 @@ structural effects (something the simulation does not have; null = effect off)
     ``payload_change``         a mass step delta_mass [kg] at an unknown time in each log;
     ``wind``                   a horizontal force that depends on the position: fitted here as
                                a smooth map (Gaussian radial basis) only to show it; model it
-                               with the GP disturbance map (companion.gp).
+                               with the GP disturbance map (companion.gp);
+    ``attitude_response``      the attitude loop is second order: ``c y'' + tau y' + y = k u``
+                               with ``c = 1 / omega_n^2`` [s^2] (null 0: first order), fitted
+                               with the time constants ``tau = 2 zeta / omega_n`` (plus the
+                               delay, a parameter of its own); reported as natural frequency
+                               omega_n [rad/s] and damping zeta.
 
 The definitions of the structural effects are those of the emulator
 (:mod:`sim_autopilot.physics.effects`), so that a finding can be written into an emulator file.
@@ -41,6 +46,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 Kind = Literal["parameter", "structural"]
+Transform = Literal["identity", "sqrt", "inverse", "rsqrt"]
 Group = Literal["attitude", "acc"]
 """Which sub-model a cause belongs to: the attitude loop (roll and pitch channels, free-run
 replay) or the translational dynamics (acceleration channels, one-step prediction)."""
@@ -64,6 +70,7 @@ STRUCTURAL_CAUSES: tuple[str, ...] = (
     "thrust_curve",
     "payload_change",
     "wind",
+    "attitude_response",
 )
 CAUSE_NAMES: tuple[str, ...] = PARAMETER_CAUSES + STRUCTURAL_CAUSES
 
@@ -76,7 +83,11 @@ class ParamSpec:
     ``upper`` physical bounds of the *model* parameter; ``transform`` how the reported value
     is made from the model value ("identity", "sqrt": the ground effect is fitted as R^2,
     "inverse": the rate limit is fitted as 1 / max_rate); ``axis`` roll/pitch for per-axis
-    parameters; ``relative`` bounds are multiples of the nominal value rather than absolute.
+    parameters; ``relative`` bounds are multiples of the nominal value rather than absolute;
+    ``timing``: a timing quantity (a delay, a lag, a time constant), which must differ from the
+    null by more than the commands' timing resolution (:mod:`.timing`): a constant timing
+    offset of the log up to one sample looks like a delay, and command instants known only to
+    one sample smear the response like a slower time constant.
     """
 
     key: str
@@ -84,14 +95,18 @@ class ParamSpec:
     unit: str
     lower: float
     upper: float
-    transform: Literal["identity", "sqrt", "inverse"] = "identity"
+    transform: Transform = "identity"
     axis: str | None = None
     relative: bool = False
+    timing: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class Cause:
-    """A candidate cause: its parameters, sub-model, channel, signature variable and meaning."""
+    """A candidate cause: its parameters, sub-model, channel, signature variable and meaning;
+    ``also_free`` model parameters fitted with it (not tested against a null: the time
+    constants a second-order response reinterprets); ``separated_by``: for a rival the data
+    may not tell it from, the flight that would."""
 
     name: str
     kind: Kind
@@ -100,6 +115,20 @@ class Cause:
     channel: str
     signature: str
     explains: str
+    also_free: tuple[str, ...] = ()
+    separated_by: tuple[tuple[str, str], ...] = ()
+
+    def separating_flight(self, rival: str) -> str | None:
+        """The flight that tells this cause from ``rival`` (either side's entry), if known."""
+        for name, flight in self.separated_by:
+            if name == rival:
+                return flight
+        other = CATALOG.get(rival)
+        if other is not None:
+            for name, flight in other.separated_by:
+                if name == self.name:
+                    return flight
+        return None
 
     @property
     def n_params(self) -> int:
@@ -108,10 +137,18 @@ class Cause:
         return len(self.params)
 
 
-def _att(name: str, key: str, unit: str, lo: float, hi: float, rel: bool) -> tuple[ParamSpec, ...]:
-    return (
-        ParamSpec(f"{key}_roll", f"{name}_roll", unit, lo, hi, axis="roll", relative=rel),
-        ParamSpec(f"{key}_pitch", f"{name}_pitch", unit, lo, hi, axis="pitch", relative=rel),
+def _att(
+    name: str,
+    key: str,
+    unit: str,
+    lo: float,
+    hi: float,
+    tr: Transform = "identity",
+    timing: bool = False,
+) -> tuple[ParamSpec, ...]:
+    return tuple(
+        ParamSpec(f"{key}_{ax}", f"{name}_{ax}", unit, lo, hi, transform=tr, axis=ax, timing=timing)
+        for ax in ("roll", "pitch")
     )
 
 
@@ -122,7 +159,7 @@ CATALOG: dict[str, Cause] = {
             "delay",
             "parameter",
             "attitude",
-            (ParamSpec("delay", "delay", "s", 0.0, 0.4),),
+            (ParamSpec("delay", "delay", "s", 0.0, 0.4, timing=True),),
             "attitude",
             "model attitude rate",
             "roll/pitch residual proportional to the response rate, cross-correlated with the "
@@ -132,16 +169,19 @@ CATALOG: dict[str, Cause] = {
             "attitude_gain",
             "parameter",
             "attitude",
-            _att("k", "k", "-", 0.3, 2.0, False),
+            _att("k", "k", "-", 0.3, 2.0),
             "attitude",
             "commanded angle",
             "roll/pitch residual proportional to the commanded angle (steady-state error)",
+            separated_by=(
+                ("rate_limit", "attitude steps of several amplitudes, small (2 deg) to large"),
+            ),
         ),
         Cause(
             "attitude_time_constant",
             "parameter",
             "attitude",
-            _att("tau", "tau", "s", 0.005, 1.0, False),
+            _att("tau", "tau", "s", 0.005, 1.0, timing=True),
             "attitude",
             "model attitude rate",
             "roll/pitch residual in the transients only (response too fast or too slow), none "
@@ -183,6 +223,13 @@ CATALOG: dict[str, Cause] = {
             "thrust acceleration",
             "acceleration residual proportional to the thrust (and a little to the drag): a "
             "heavier or lighter vehicle than the file",
+            separated_by=(
+                (
+                    "thrust_scale",
+                    "a hover with a known added mass (sysid's hover-with-weights routine): the "
+                    "hover command then moves by the mass ratio",
+                ),
+            ),
         ),
         Cause(
             "linear_drag",
@@ -192,12 +239,13 @@ CATALOG: dict[str, Cause] = {
             "acc",
             "velocity",
             "acceleration residual proportional to the velocity, opposing it",
+            separated_by=(("quadratic_drag", "steady legs at several speeds (1 to 5 m/s)"),),
         ),
         Cause(
             "thrust_lag",
             "structural",
             "acc",
-            (ParamSpec("lag_tau", "tau", "s", 0.0, 1.0),),
+            (ParamSpec("lag_tau", "tau", "s", 0.0, 1.0, timing=True),),
             "acc_z",
             "thrust command rate",
             "vertical acceleration residual opposite to the rate of the thrust command (the "
@@ -225,7 +273,7 @@ CATALOG: dict[str, Cause] = {
             "attitude_bias",
             "structural",
             "attitude",
-            _att("bias", "bias", "rad", -0.3, 0.3, False),
+            _att("bias", "bias", "rad", -0.3, 0.3),
             "attitude",
             "constant",
             "constant roll/pitch residual (IMU misalignment or CG offset)",
@@ -254,7 +302,7 @@ CATALOG: dict[str, Cause] = {
             "payload_change",
             "structural",
             "acc",
-            (ParamSpec("dm", "delta_mass", "kg", -3.0, 3.0, relative=False),),
+            (ParamSpec("dm", "delta_mass", "kg", -0.5, 3.0, relative=True),),
             "acc_z",
             "time",
             "vertical acceleration residual that steps at one time in a log and stays "
@@ -269,6 +317,17 @@ CATALOG: dict[str, Cause] = {
             "position",
             "horizontal acceleration residual that depends on where the vehicle is, not on how "
             "it flies: a wind field (hand it over to the GP disturbance map)",
+        ),
+        Cause(
+            "attitude_response",
+            "structural",
+            "attitude",
+            _att("omega_n", "c2", "rad/s", 0.0, 0.05, "rsqrt"),
+            "attitude",
+            "model attitude rate",
+            "roll/pitch residual that oscillates after command steps or starts late and "
+            "catches up (an S-shaped step response): the attitude loop is not first order",
+            also_free=("tau_roll", "tau_pitch"),
         ),
     )
 }
@@ -302,6 +361,8 @@ class Gates:
     max_effects: int = 5
     neff_max_lag: int = 25
     min_gain: float = 0.05
+    practical_gain: float = 1.0
+    practical_floor: float = 0.5
 
 
 GATES = Gates()

@@ -2,7 +2,7 @@
 
     sysid diagnose --vehicle V.toml [--emulator E.toml] --train LOG... --validate LOG...
                    [--holdout LOG...] [--map M.toml] --out DIR [--dt 0.02] [--seed N]
-                   [--no-plots] [--force]
+                   [--timing infer|grid] [--no-plots] [--force]
 
 A LOG is any file :func:`sysid.logs.read_log` reads (MCAP, ULog, CSV with the flight-log
 header or through ``--map``), optionally with a time window ``FILE@T0:T1`` [s, log time] (e.g.
@@ -12,8 +12,9 @@ the logged setpoints are not what the vehicle flew. ``--holdout`` logs are never
 seen by the selection; they only get the final fit %.
 
 Writes ``DIR/report.json``, ``DIR/report.md``, PNG plots, ``DIR/extended_emulator.toml`` and
-``DIR/updated_vehicle.toml``. Exit codes: 0 analysis done (any verdict); 1 nothing could be
-tested (the reasons are in the report and on stderr); 2 bad arguments, configuration or log.
+``DIR/updated_vehicle.toml``. Exit codes: 0 analysis done (verdict none, discrepancy,
+ambiguous or unexplained); 1 verdict untested (the reasons are in the report and on stderr);
+2 bad arguments, configuration or log.
 
 Register in ``sysid/cli.py`` with ``sysid.discrepancy.cli.add_parser(sub)`` and dispatch
 ``args.command == "diagnose"`` to :func:`run_diagnose`; ``python -m sysid.discrepancy`` runs it
@@ -33,7 +34,7 @@ from companion.config import load_vehicle
 from companion.errors import CompanionError
 from sim_autopilot.config import load_emulator
 from sim_autopilot.errors import SimAutopilotError
-from sysid.discrepancy.data import DataError, LogInput
+from sysid.discrepancy.data import DataError, LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.extend import write_extended
 from sysid.discrepancy.reporting import finding_line, summary_line, write_report
@@ -64,6 +65,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--dt", type=float, default=0.02, help="resampling grid [s] (0.02)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument(
+        "--timing",
+        choices=("infer", "grid"),
+        default="infer",
+        help="command timing: infer the change instants from the held values (default), or "
+        "'grid': the setpoints are stamped on the log grid (simulated logs)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     return p
@@ -119,7 +127,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
             validate,
             emulator=emulator,
             holdout=holdout,
-            options=DiagnoseOptions(seed=args.seed),
+            options=DiagnoseOptions(seed=args.seed, prep=PrepOptions(timing=args.timing)),
         )
     except (CompanionError, SimAutopilotError, SysidError) as exc:  # else a bug: a traceback
         print(f"sysid diagnose: error: {exc}", file=sys.stderr)
@@ -145,7 +153,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     for eff, why in d.untestable:
         print(f"sysid diagnose: cannot test {eff}: {why}", file=sys.stderr)
     print(f"wrote {rep['json']}, {rep['md']}, {paths['emulator']}, {paths['vehicle']}")
-    if d.selection is None and d.untestable:
+    if d.verdict == "untested":
         return EXIT_NOTHING_TESTABLE
     return EXIT_OK
 
