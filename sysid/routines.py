@@ -316,7 +316,9 @@ def fly_hover_until_low_battery(
     """Hover at a point until the battery is low, then wait for (or fly) the landing.
 
     Low: the autopilot leaves OFFBOARD (its critical-battery failsafe), or the state of
-    charge it reports falls to ``stop_at_battery_pct`` [%], where the routine lands.
+    charge it reports falls to ``stop_at_battery_pct`` [%]; either way the routine asks to
+    land (PX4 returns to OFFBOARD from a failsafe fallback once setpoints flow again, so
+    leaving OFFBOARD is not left to end by itself).
     Returns the hover window (OFFBOARD part) as the identification data.
     """
     pid = _hover_pid(loop, vehicle, altitude_m, added_mass_kg)
@@ -326,8 +328,9 @@ def fly_hover_until_low_battery(
         state = loop.step(pid)
         if on_step is not None:
             on_step(state)
-        if state.mode != "OFFBOARD":
+        if state.mode != "OFFBOARD":  # a failsafe (battery, offboard loss): land for sure
             loop.event(f"hover ended: autopilot switched to {state.mode}")
+            mission.land(loop)
             break
         _check_altitude(loop, "hover", state, altitude_band(altitude_m))
         states.append(state)
@@ -339,7 +342,6 @@ def fly_hover_until_low_battery(
             break
     else:
         raise RoutineError(f"hover: battery still not low after {max_s:g} s")
-    loop.run_until(lambda s: not s.armed, None, 120 * mission.STEPS_PER_S, "battery landing")
     if not states:
         raise FlightError("hover: no samples in OFFBOARD")
     return RoutineResult("hover", states[0].t, states[-1].t, tuple(states))
