@@ -68,18 +68,30 @@ class FlightLoop:
         self.last_state: VehicleState | None = None
         self.halted = False
         self._mode = ""
+        self._armed: bool | None = None
 
     def _flush_telemetry(self, t: float) -> None:
         samples, texts = self.link.new_samples, self.link.statustexts
         while samples:
             sample = samples.popleft()
-            if sample.mode != self._mode:  # HEARTBEAT: the only report of the mode on PX4
-                self._mode = sample.mode
-                self.sink.event(sample.t, f"Mode: {sample.mode}", kind="heartbeat")
+            self._heartbeat_events(sample)
             self.sink.state(sample)
         while texts:
             severity, text = texts.popleft()
             self.sink.event(t, text, level=SEVERITY_LEVEL.get(severity, "info"), kind="autopilot")
+
+    def _heartbeat_events(self, sample: VehicleState) -> None:
+        """``Mode: X``, ``Armed`` and ``Disarmed`` events (kind ``heartbeat``) at each change
+        the HEARTBEAT shows: PX4 reports its mode nowhere else, and once disarmed it shows the
+        mode the user last chose (OFFBOARD after an offboard flight) while on the ground."""
+        t = sample.t
+        if sample.armed != self._armed:
+            self._armed = sample.armed
+            self.sink.event(t, "Armed" if sample.armed else "Disarmed", kind="heartbeat")
+            self._mode = ""  # the mode starts a new span
+        if sample.mode != self._mode:
+            self._mode = sample.mode
+            self.sink.event(t, f"Mode: {sample.mode}", kind="heartbeat")
 
     def step(self, controller: Controller | None = None) -> VehicleState:
         """One control period: returns the state the command was computed from.

@@ -55,7 +55,6 @@ from companion.modes.reproduce_ch3 import markdown as ch3_markdown
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
 from companion.modes.track_figure import lemniscate_track_figure
-from companion.telemetry.mcap_reader import read_recording
 from windnav_config import config_path
 
 log = logging.getLogger(__name__)
@@ -164,17 +163,17 @@ def stage_sysid(out: Path, opts: DemoOptions, target: Target) -> tuple[Path, dic
 
 def hover_thrust_check(vehicle: Path, logs: list[str]) -> dict[str, Any]:
     """The hover command the identified map predicts (T_d = g at the measured mean voltage)
-    beside the mean command measured in steady hover, on the first hover log without added
-    mass (validation logs first)."""
-    from sysid.identify.thrust import hover_mask  # composition only
+    beside the mean command measured in steady hover (OFFBOARD part), on the first hover log
+    without added mass (validation logs first)."""
+    from sysid.identify.classify import load_flight  # composition only
+    from sysid.identify.thrust import hover_mask
 
     params = load_vehicle(vehicle).thrust
     for path in logs:
-        rec = read_recording(path)
-        meta = rec.metadata.get("windnav", {})
-        if float(meta.get("mass_added", "nan")) != 0.0:
+        flight = load_flight(Path(path))
+        if flight.mass_added != 0.0:
             continue
-        log = rec.flight_log()
+        log = flight.log
         mask = hover_mask(log)
         if not np.any(mask):
             continue

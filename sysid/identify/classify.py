@@ -157,7 +157,7 @@ def load_flight(
     log = loaded.log
     if path.suffix.lower() == ".mcap":
         window = offboard_window(path)
-        if window is not None:
+        if window is not None and window[0] < log.t[-1] and window[1] > log.t[0]:
             log = log.between(*window)
     meta = read_metadata(path)
     kinds, reason, exc, mass = classify(log, meta)
