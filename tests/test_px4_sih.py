@@ -119,7 +119,7 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     assert result["solver_failures"] == 0
     assert result["lap_time_s"] < 40.0  # the whole lap was flown by progress
     assert result["contour_rmse_m"] < 0.6
-    assert result["min_clearance_m"] > -0.15  # measured, reported; the goal is 0 entries
+    assert result["collisions"] == 0 and result["min_clearance_m"] > 0.0  # outside the disc
     assert "Mode: AUTO_LAND" in _events(record)
     assert not read_recording(record).topic("/state")[-1].data["armed"]
 
