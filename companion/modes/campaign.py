@@ -12,7 +12,8 @@ Results depend on the seed only, not on the number of workers or the machine's l
 lap has its own emulator and controller, its figures are put back in lap order, and the
 solver's wall-time deadline is lifted (in lockstep the simulated time waits for the answer, so
 a late answer costs nothing physically; with the deadline a busy machine would switch some
-steps to the fallback input and change the flight).
+steps to the fallback input and change the flight). The workers run at the driver's niceness
+(Ray would start them at 15: on a shared machine every other job would go first).
 
 Aggregates (keys of :func:`summarise`): ``laps``, ``laps_with_entry`` (laps with at least one
 sample inside the r_quad + r_obst disc), ``entry_steps`` and ``steps_near`` (samples inside it,
@@ -172,10 +173,25 @@ def options_from_args(args: argparse.Namespace) -> CampaignOptions:
     )
 
 
+def _set_niceness(niceness: int) -> None:
+    """This process's niceness to ``niceness`` (Ray starts its workers at 15, below every
+    other job on a shared machine); logged, not raised, when not permitted."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    except OSError as exc:
+        log.warning(
+            "campaign worker keeps niceness %d (%s)", os.getpriority(os.PRIO_PROCESS, 0), exc
+        )
+
+
 class LapRunner:
     """Flies laps in one worker process; the solver is built (or found cached) once."""
 
-    def __init__(self, files: LapFiles, constraints: str, delta: float) -> None:
+    def __init__(
+        self, files: LapFiles, constraints: str, delta: float, niceness: int | None = None
+    ) -> None:
+        if niceness is not None:
+            _set_niceness(niceness)
         self._dir = Path(tempfile.mkdtemp(prefix="windnav-campaign-"))
         self.vehicle = self._write("vehicle.toml", files.vehicle)
         self.wind = self._write("wind.toml", files.wind)
@@ -282,7 +298,9 @@ def run_campaign(options: CampaignOptions) -> dict[str, Any]:
     try:
         runner_cls = ray.remote(num_cpus=1)(LapRunner)
         actors: list[Any] = [
-            runner_cls.remote(files, options.constraints, options.delta)
+            runner_cls.remote(
+                files, options.constraints, options.delta, os.getpriority(os.PRIO_PROCESS, 0)
+            )
             for _ in range(min(options.workers, options.laps))
         ]
         ray.get([a.ready.remote() for a in actors])
