@@ -99,15 +99,12 @@ def test_full_stack_flights_with_an_attitude_bias(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-@pytest.mark.xfail(
-    strict=True,
-    reason="since the flights' OFFBOARD span comes from HEARTBEAT events (PX4 support), clean "
-    "full-stack flights give 'unexplained' (residual checks) instead of 'none': to be fixed",
-)
 def test_full_stack_clean_flights_give_none(tmp_path: Path) -> None:
     # 20 Hz setpoints held on the 50 Hz log grid: the change instants are reconstructed, a
     # constant timing offset below one sample is not reported, nor a statistically
-    # significant but practically nil drag change
+    # significant but practically nil drag change; the position hold feeds the measured
+    # velocity noise back into the commands, which the input correlation test must not take
+    # for a model error (it tests the lags at which the input leads)
     emu = _emulator_with(tmp_path, "")
     train = [_fly(emu, "roll", 1, tmp_path / "r1"), _fly(emu, "pitch", 2, tmp_path / "p2")]
     val = [_fly(emu, "roll", 3, tmp_path / "r3")]

@@ -5,7 +5,15 @@ A channel passes when, on the validation logs,
 - its residual is **white**: every autocorrelation at lags 1..:data:`MAX_LAG` lies within its
   band (the acceleration channels difference the velocity, so lag 1 of white velocity noise is
   -0.5: it may lie anywhere in ``[-0.5 - band, band]``, and lags from 2 are tested);
-- it is **uncorrelated with its input** (the command driving it) at lags -MAX_LAG..MAX_LAG;
+- it is **uncorrelated with its input** (the command driving it) at lags 1..MAX_LAG, the
+  residual after the input. The flights are closed loop: the controller's command at a sample
+  responds to the measurement noise of that sample and the ones before, which the residual also
+  carries (an acceleration window starts at the sample the command was computed from). So
+  lags <= 0 correlate through the feedback whatever the model (Ljung, *System Identification*,
+  sec. 16.6; MATLAB resid: with feedback, ignore the negative lags), and only the lags at which
+  the input leads are a test of the model. They are enough: a model error is a response to
+  the input, so it shows at the lags after it (the attitude after its delay; the acceleration
+  after the attitude);
 - its RMS is **at the noise floor**: at most :data:`~.floor.FLOOR_RATIO` times the floor
   estimated from the data (:mod:`.floor`).
 
@@ -38,6 +46,8 @@ from sysid.discrepancy.stats import autocorr, crosscorr
 
 MAX_LAG = 25
 """Lags [samples] of the correlation checks."""
+FIRST_INPUT_LAG = 1
+"""The first lag [samples] of the input correlation test (module docstring: feedback)."""
 UNITS = {"roll": "rad", "pitch": "rad", "acc_x": "m/s^2", "acc_y": "m/s^2", "acc_z": "m/s^2"}
 
 
@@ -99,7 +109,8 @@ def check_channel(
     first = 2 if acc else 1
     auto_max = float(np.max(np.abs(r[first:]))) if n > MAX_LAG + 2 else 0.0
     white = auto_max <= b and (not acc or -0.5 - b <= r[1] <= b)
-    cross_max = float(np.max(np.abs(xc))) if n > MAX_LAG + 2 else 0.0
+    tested = lags >= FIRST_INPUT_LAG
+    cross_max = float(np.max(np.abs(xc[tested]))) if n > MAX_LAG + 2 else 0.0
     uncorrelated = cross_max <= b
     sd_y = float(np.std(y)) if n else math.nan
     fit = 100.0 * (1.0 - rms / sd_y) if sd_y > 0 else math.nan
@@ -112,7 +123,8 @@ def check_channel(
     )  # fmt: skip
     if chk.passed:
         return chk
-    return dataclasses.replace(chk, signature=signature(channel, e, u, lags, xc, b, h, regimes))
+    sig = signature(channel, e, u, lags[tested], xc[tested], b, h, regimes)
+    return dataclasses.replace(chk, signature=sig)
 
 
 def signature(
@@ -140,7 +152,7 @@ def signature(
     k = int(np.argmax(np.abs(xc)))
     if abs(xc[k]) > b:
         lag_s = float(lags[k]) * h
-        if lags[k] == 0:
+        if lags[k] <= FIRST_INPUT_LAG:
             out.append(f"proportional to its input ({xc[k]:+.2f}): a gain or scale error")
         else:
             out.append(

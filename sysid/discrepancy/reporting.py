@@ -325,8 +325,10 @@ def report_md(d: Diagnosis, rep: Mapping[str, Any], plots: Sequence[str]) -> str
         L.append("")
         L.append(
             "White: autocorrelation within the band at lags 1-25 (acceleration: from lag 2, lag 1 "
-            "down to -0.5); uncorrelated: cross-correlation with the input within the band (the 99 "
-            "% band, or the correlation whose explained part is below half a noise floor); at "
+            "down to -0.5); uncorrelated: cross-correlation with the input within the band at lags "
+            "1-25, the input leading (lags <= 0 carry the controller's feedback of the measured "
+            "noise; the band is the 99 % band, or the correlation whose explained part is below "
+            "half a noise floor); at "
             "the floor: RMS within 1.41 noise floors (a model error no larger than the noise; "
             "the floor is estimated from the data)."
         )
