@@ -24,6 +24,7 @@ from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
 from sysid.discrepancy.timing import change_samples, command_timing, infer_timing, interval_mean
+from sysid.logs.stamps import command_stamps
 
 H = 0.02
 VEH = "hovergames_sim.toml"
@@ -55,6 +56,36 @@ def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> 
     true = t[idx] - ticks[k]
     np.testing.assert_allclose(tm.lead[idx], true - true.mean(), atol=1e-6)
     assert tm.resolution == H  # a constant offset below one sample stays unresolved
+
+
+def _rows_with_jitter(
+    phase: float, n: int, jitter: float, rng: np.random.Generator
+) -> tuple[FlightLog, np.ndarray]:
+    """A logger's rows at the grid rate: each row holds the 20 Hz command at its grid instant
+    and is stamped with ``jitter`` [s] (1 sigma, clipped to 3 sigma); and the clock's ticks."""
+    t, u, ticks = _held(phase, n, rng)
+    stamp = t + np.clip(rng.normal(0.0, jitter, n), -3 * jitter, 3 * jitter)
+    cols = {c: np.zeros(n) for c in ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw")}
+    cols |= {"yaw_rate_cmd": np.zeros(n), "pitch_cmd": np.zeros(n), "voltage": np.full(n, 16.0)}
+    return FlightLog({"t": stamp, **cols, "roll_cmd": u, "thrust_cmd": np.full(n, 0.5)}), ticks
+
+
+@settings(max_examples=20, deadline=None)
+@given(phase=st.floats(0.0, T_CTRL * 0.999), seed=st.integers(0, 2**16))
+def test_the_clock_of_jittered_rows_is_recovered_from_their_stamps(phase: float, seed: int) -> None:
+    # held on the grid, a row stamped just after its instant shows its change a step late
+    rows, ticks = _rows_with_jitter(phase, 1500, 0.001, np.random.default_rng(seed))
+    grid = rows.resample(H, t_start=H * math.ceil(rows.t[0] / H), t_end=float(rows.t[-1]))
+    t = grid.t
+    changed = change_samples({"roll_cmd": grid.column("roll_cmd")}, len(t))
+    tm = infer_timing(t, changed, H, command_stamps(rows))
+    assert tm.kind == "lattice" and tm.period == pytest.approx(T_CTRL, rel=1e-3)
+    idx = np.flatnonzero(changed)
+    k = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+    true = t[idx] - ticks[k]  # one to two steps for a change the grid shows late
+    assert np.mean(true >= H) > 0.05
+    err = tm.lead[idx] - (true - true.mean())
+    assert np.mean(np.abs(err - np.median(err)) < 1e-3) > 0.95  # a constant part is unresolved
 
 
 def test_commands_changing_at_the_grid_rate_are_unresolved() -> None:

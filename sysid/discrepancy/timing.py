@@ -26,6 +26,12 @@ less is reported as a property of the vehicle. When no clock explains the change
 change at every grid instant, or jittered stamps move them by a sample), the leads are 0 and
 the resolution is ``h`` as well.
 
+When the log's own rows are known (:class:`~sysid.logs.stamps.CommandStamps`: a CSV read
+before resampling), each change is matched by its rows' interval ``(before, after]`` instead
+of the grid's: rows stamped with jitter around the grid show a change one grid step late
+half of the time once held on the grid, their stamps keep the instant to the jitter. A change
+the grid shows late then gets a lead between one and two steps.
+
 A log whose setpoints are stamped on its grid (``timing="grid"``: a simulation that changes
 its commands at the log's instants) has lead 0 and resolution 0.
 """
@@ -39,12 +45,13 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from sysid.logs.stamps import COMMAND_COLUMNS, CommandStamps
+
 FloatArray = NDArray[np.float64]
 
 TimingMode = Literal["infer", "grid"]
 TimingKind = Literal["grid", "lattice", "unresolved"]
 
-COMMAND_COLUMNS = ("roll_cmd", "pitch_cmd", "thrust_cmd")
 MIN_CHANGES = 40
 """Command changes below which no controller clock is inferred."""
 CONSISTENT = 0.9
@@ -106,35 +113,44 @@ def change_samples(cols: dict[str, FloatArray], n: int) -> NDArray[np.bool_]:
     return out
 
 
-def _phase_window(tc: FloatArray, h: float, T: float) -> tuple[float, float, float]:
-    """(consistency, phase, width) of the lattice of period ``T`` best explaining change
-    instants ``tc``: every change needs a tick in ``(t - h, t]``, i.e. a phase in
-    ``(t - h, t] mod T``. Phase at the middle of the deepest overlap, its width [s]."""
-    if h >= T:
+def _phase_window(lo: FloatArray, hi: FloatArray, T: float) -> tuple[float, float, float]:
+    """(consistency, phase, width) of the lattice of period ``T`` best explaining changes that
+    began in ``(lo, hi]``: every change needs a tick there, i.e. a phase in ``(lo, hi] mod T``.
+    Phase at the middle of the deepest overlap, its width [s]."""
+    w = hi - lo
+    if float(np.min(w)) >= T:
         return 1.0, 0.0, 0.0
-    a = np.mod(tc - h, T)  # each interval (a, a + h] on the circle of length T
-    ev_t = np.concatenate([a, a + h, a + T, a + h + T])
+    a = np.mod(lo, T)  # each interval (a, a + w] on the circle of length T
+    ev_t = np.concatenate([a, a + w, a + T, a + w + T])
     ev_d = np.concatenate([np.ones_like(a), -np.ones_like(a), np.ones_like(a), -np.ones_like(a)])
-    order = np.lexsort((ev_d, ev_t))  # at equal times, ends (-1) before starts: (a, a+h]
+    order = np.lexsort((ev_d, ev_t))  # at equal times, ends (-1) before starts: (a, a+w]
     cover = np.cumsum(ev_d[order])
     times = ev_t[order]
     best = int(np.max(cover))
     k = np.flatnonzero(cover == best)
     k = k[k + 1 < len(times)]
     if not len(k):
-        return best / len(tc), 0.0, h
+        return best / len(lo), 0.0, float(np.median(w))
     widths = times[k + 1] - times[k]
     j = int(k[int(np.argmax(widths))])
     phase = float(np.mod(0.5 * (times[j] + times[j + 1]), T))
-    return best / len(tc), phase, float(widths.max())
+    return best / len(lo), phase, float(widths.max())
 
 
-def infer_timing(t: FloatArray, changed: NDArray[np.bool_], h: float) -> CommandTiming:
-    """Reconstruct the change instants of a log's commands (module docstring)."""
+def infer_timing(
+    t: FloatArray, changed: NDArray[np.bool_], h: float, stamps: CommandStamps | None = None
+) -> CommandTiming:
+    """Reconstruct the change instants of a log's commands (module docstring): ``changed``
+    marks the grid samples ``t`` where a command changed; ``stamps``, when known, the changes
+    of the log's own rows."""
     n = len(t)
     unresolved = CommandTiming("unresolved", h, np.zeros(n), h, 1.0)
-    tc = t[changed]
-    if len(tc) < MIN_CHANGES:
+    eps = JITTER * h
+    if stamps is not None and len(stamps):
+        lo, hi = stamps.before - eps, stamps.after + eps
+    else:
+        lo, hi = t[changed] - h, t[changed]
+    if len(hi) < MIN_CHANGES:
         return unresolved
     span = float(t[-1] - t[0])
     gaps = np.diff(np.flatnonzero(changed))
@@ -142,35 +158,39 @@ def infer_timing(t: FloatArray, changed: NDArray[np.bool_], h: float) -> Command
         return unresolved
     f_nyq = 0.5 / h
     freqs = np.arange(2.0 / span, f_nyq, 0.25 / span)
-    x = tc - t[0]
+    x = hi - t[0]
     power = np.empty(len(freqs))
-    for lo in range(0, len(freqs), 256):  # chunks keep the matrix small
-        z = np.exp(-2j * math.pi * np.outer(freqs[lo : lo + 256], x)).sum(axis=1)
-        power[lo : lo + 256] = np.abs(z)
+    for i0 in range(0, len(freqs), 256):  # chunks keep the matrix small
+        z = np.exp(-2j * math.pi * np.outer(freqs[i0 : i0 + 256], x)).sum(axis=1)
+        power[i0 : i0 + 256] = np.abs(z)
     # the strongest line and its alias; the clock may be either or a whole fraction of one
     # (a clock held on a grid shows harmonics and sub-harmonics of its frequency)
     f0 = float(freqs[int(np.argmax(power))])
     cands = sorted(
         {g / k for g in (f0, 2.0 * f_nyq - f0) for k in (1, 2, 3, 4) if g / k > 2.0 / span}
     )
+    width = max(float(np.median(hi - lo)), (1.0 + 2.0 * JITTER) * h)
     best: tuple[float, float, float, float] | None = None
     for fc in cands:  # the lower lattice first
-        if (1.0 + 2.0 * JITTER) * h > 0.5 / fc:
+        if width > 0.5 / fc:
             break  # a lattice this dense explains any changes by chance: not informative
         fine = np.linspace(fc - 0.5 / span, fc + 0.5 / span, 201)
-        cand = [(*_phase_window(tc, h, 1.0 / ff), 1.0 / ff) for ff in fine]
-        cons, phase, width, T = max(cand, key=lambda c: (c[0], c[2]))
+        cand = [(*_phase_window(lo, hi, 1.0 / ff), 1.0 / ff) for ff in fine]
+        cons, phase, pw, T = max(cand, key=lambda c: (c[0], c[2]))
         if cons >= CONSISTENT:
-            best = (cons, phase, width, T)
+            best = (cons, phase, pw, T)
             break
     if best is None:
         return unresolved
-    cons, phase, width, T = best
-    # the tick in (t_i - h, t_i] of every change; changes off the lattice get the mean lead
-    eps = JITTER * h
-    tick = phase + np.floor((tc + eps - phase) / T + 1e-9) * T
-    lead_c = tc - tick
-    on = (lead_c >= -eps) & (lead_c < h + eps)
+    cons, phase, _, T = best
+    # each grid change shows the latest change of the rows at or before it; its tick is the
+    # latest one by the end of that change's interval (a stamp's jitter allowed), on the
+    # lattice if inside the interval
+    tg = t[changed]
+    j = np.clip(np.searchsorted(hi, tg + eps, side="right") - 1, 0, len(hi) - 1)
+    tick = phase + np.floor((hi[j] + eps - phase) / T + 1e-9) * T
+    lead_c = tg - tick
+    on = (tick > lo[j]) & (lead_c >= -eps) & (lead_c < 2.0 * h + eps)
     lead_c[on] -= float(np.mean(lead_c[on]))
     lead_c[~on] = 0.0
     lead = np.zeros(n)
@@ -179,15 +199,20 @@ def infer_timing(t: FloatArray, changed: NDArray[np.bool_], h: float) -> Command
 
 
 def command_timing(
-    t: FloatArray, cols: dict[str, FloatArray], h: float, mode: TimingMode
+    t: FloatArray,
+    cols: dict[str, FloatArray],
+    h: float,
+    mode: TimingMode,
+    stamps: CommandStamps | None = None,
 ) -> CommandTiming:
-    """The timing of a log's commands: stamped on the grid, or inferred (module docstring)."""
+    """The timing of a log's commands: stamped on the grid, or inferred (module docstring),
+    from the rows' own change ``stamps`` when known."""
     n = len(t)
     if mode == "grid":
         return CommandTiming("grid", h, np.zeros(n), 0.0, 1.0)
     if mode != "infer":
         raise ValueError(f"command timing {mode!r}: allowed 'infer', 'grid'")
-    return infer_timing(t, change_samples(cols, n), h)
+    return infer_timing(t, change_samples(cols, n), h, stamps)
 
 
 def steps_of(t: FloatArray, e: FloatArray) -> NDArray[np.int64]:
