@@ -1,15 +1,20 @@
 """sysid.discrepancy.catalog: every cause carries its knowledge, and the truth without effects
 is the companion's nominal model.
 
-Every cause has parameters with bounds, a signature variable the selection knows, a way to
-start its fit, a bank generator that hides it, and (when it is a property of the vehicle, not
-of the flight) an emulator effect or vehicle-file value the analysis can write. The emulator's
-truth with no effect switched on equals the companion's model (eq. 1-6) integrated finely.
+Every cause (one entry of a module of sysid.discrepancy.causes) has its replay (its model
+parameters have null values and move the replay), bounds and a difference step for every key
+it frees, starts within those bounds (or a linear solve), a testability rule or none needed,
+a signature variable the selection knows, a bank generator that hides it, and a writer: the
+vehicle-file values, the emulator table or the comment a finding becomes. Every emulator effect
+is read by a cause's replay and written back by its writer (the round trip gives the effect's
+values). The emulator's truth with no effect switched on equals the companion's model (eq. 1-6)
+integrated finely.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 
@@ -19,13 +24,27 @@ import pytest
 
 from companion.config import load_vehicle
 from companion.model.quadrotor import continuous_function, param_vector
-from sim_autopilot.config import EffectsConfig
+from sim_autopilot.config import (
+    AttitudeBias,
+    AttitudeResponse,
+    EffectsConfig,
+    GroundEffect,
+    QuadraticDrag,
+    RateLimit,
+    ThrustCurve,
+    ThrustLag,
+    VoltageDependence,
+)
 from sim_autopilot.physics.effects import enabled_effects
 from sim_autopilot.physics.vehicle import InnerLoopCommand, TruthVehicle, thrust_command_for
 from sim_autopilot.wind.fields import ConstantWindField
 from sysid.discrepancy.bank import draw
-from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, PARAMETER_CAUSES
-from sysid.discrepancy.synth import truth_from_vehicle
+from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, PARAMETER_CAUSES, Gates, fd_step
+from sysid.discrepancy.data import LogInput, prepare
+from sysid.discrepancy.fitting import Evaluator
+from sysid.discrepancy.model import hover_command, make_context, nominal_params
+from sysid.discrepancy.selection import Problem, Selector
+from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = load_vehicle(ROOT / "config" / "vehicle" / "hovergames_sim.toml")
@@ -36,28 +55,44 @@ SIGNATURES = {
 }  # fmt: skip
 """The signature variables :meth:`sysid.discrepancy.selection.Selector.signature_samples`
 computes."""
-EMULATOR_EFFECT = {
-    "thrust_lag": "thrust_lag",
-    "quadratic_drag": "quadratic_drag",
-    "ground_effect": "ground_effect",
-    "attitude_bias": "attitude_bias",
-    "rate_limit": "rate_limit",
-    "thrust_curve": "thrust_curve",
-    "attitude_response": "attitude_response",
-}
-"""Structural causes that are emulator effects; payload_change and wind are events of a flight
-(a payload, a wind field), written as such."""
+CHANNELS = ("roll", "pitch", "acc_x", "acc_y", "acc_z")
+EFFECTS_ON = EffectsConfig(
+    thrust_lag=ThrustLag(True, 0.06),
+    quadratic_drag=QuadraticDrag(True, 0.08),
+    ground_effect=GroundEffect(True, 0.15),
+    attitude_bias=AttitudeBias(True, 0.04, -0.03),
+    rate_limit=RateLimit(True, 1.5),
+    thrust_curve=ThrustCurve(True, 0.8, hover_command(VEHICLE) + 0.01),
+    voltage_dependence=VoltageDependence(True, 2.0),
+    attitude_response=AttitudeResponse(True, 14.0, 0.45),
+)
+"""Every emulator effect on, at values away from the defaults."""
+
+
+@functools.cache
+def _selector() -> Selector:
+    """A selection over one short noise-free flight (the hooks' view of a fit)."""
+    truth = truth_from_vehicle(VEHICLE, position_noise=0.0, velocity_noise=0.0, attitude_noise=0.0)
+    log, _ = fly(truth, VEHICLE, np.random.default_rng(3), FlightSpec(duration=20.0))
+    tr = prepare(LogInput("x", log), 0)
+    ctx = make_context(VEHICLE, None, [tr])
+    prob = Problem(
+        [tr], [tr], ctx, nominal_params(VEHICLE), VEHICLE.body.radius, ("roll", "pitch"),
+        ("acc_x", "acc_y", "acc_z"), CAUSE_NAMES,
+    )  # fmt: skip
+    return Selector(prob, Gates(), np.random.default_rng(0))  # no gate is used here
 
 
 @pytest.mark.parametrize("name", CAUSE_NAMES)
-def test_every_cause_has_bounds_signature_generator_and_a_home(name: str) -> None:
+def test_every_cause_has_bounds_signature_generator_and_a_writer(name: str) -> None:
     c = CATALOG[name]
     assert c.name == name and c.params and c.explains
-    for ps in c.params:
+    for ps in c.all_params:
         assert ps.lower < ps.upper, ps
     assert c.signature in SIGNATURES
     # the bank hides it: at the top of its range the truth (or the flight) differs
     hidden = draw(name, VEHICLE, np.random.default_rng(0))
+    assert hidden.effect == name
     base = truth_from_vehicle(VEHICLE)
     lo, hi = hidden.s_range
     s = hi if hidden.increasing else lo
@@ -65,22 +100,69 @@ def test_every_cause_has_bounds_signature_generator_and_a_home(name: str) -> Non
         hidden.apply(base, s) != base or hidden.payload(s, 0) != () or hidden.wind(s) is not None
     )
     assert changed, name
-    # where a finding goes: the vehicle file (parameter causes), an emulator effect, or events
+    # where a finding goes: the vehicle file (parameter causes), an emulator table, or a note
     if name in PARAMETER_CAUSES:
-        assert c.kind == "parameter"
-    elif name in EMULATOR_EFFECT:
-        assert EMULATOR_EFFECT[name] in EffectsConfig.__dataclass_fields__
+        assert c.kind == "parameter" and c.vehicle_file is not None
     else:
-        assert name in ("payload_change", "wind")
+        assert c.kind == "structural" and c.vehicle_file is None
+        assert (c.emulator_table is None) != (c.note is None), name
 
 
-def test_every_emulator_effect_is_a_catalog_cause() -> None:
+@pytest.mark.parametrize("name", CAUSE_NAMES)
+def test_every_cause_has_a_replay_bounds_and_starts(name: str) -> None:
+    sel = _selector()
+    P0 = sel.prob.nominal
+    c = CATALOG[name]
+    keys = sel.keys(name)
+    assert keys, name
+    for k in keys:
+        lo, hi = sel.bounds[k]
+        assert lo < hi and fd_step(k, P0.get(k, 0.0), VEHICLE.body.mass, sel.h) > 0.0, k
+    # its null is the simulation as given: every model key of its parameters has a value
+    for ps in c.params:
+        if ps.key in keys:
+            assert ps.key in P0, ps.key
+    # starts within the bounds, or a linear solve
+    assert (c.starts is None) == (c.solve is not None), name
+    Q = sel.params_with(P0, [name])
+    points = sel.starts(name, Q) if c.solve is None else [c.solve(sel, Q)]
+    for point in points:
+        for k, v in point.items():
+            assert sel.bounds[k][0] <= v <= sel.bounds[k][1], (k, v)
+    # the replay: moving its keys off the null changes the residuals
+    moved = dict(Q)
+    for k in keys:
+        lo, hi = sel.bounds[k]
+        moved[k] = Q[k] + 0.1 * (hi - Q[k]) if hi > Q[k] else 0.5 * (lo + hi)
+    ev = Evaluator(sel.prob.train, sel.prob.ctx, CHANNELS)
+    r0, r1 = ev.residuals(Q), ev.residuals(moved)
+    assert any(not np.allclose(r0.cat(ch), r1.cat(ch)) for ch in CHANNELS), name
+
+
+def test_every_emulator_effect_is_read_and_written_by_a_cause() -> None:
+    """An emulator file's effect enters the replay (the ``emulator`` hooks) and a finding of it
+    is written back (the ``emulator_table`` hooks): the round trip gives the effect's values."""
     on = {f: dataclasses.replace(getattr(EffectsConfig(), f), enabled=True)
           for f in EffectsConfig.__dataclass_fields__}  # fmt: skip
-    names = set(enabled_effects(EffectsConfig(**on)))
-    assert names == set(EffectsConfig.__dataclass_fields__)
-    covered = set(EMULATOR_EFFECT.values()) | {"voltage_dependence"}  # thrust_voltage's form
-    assert names == covered
+    assert set(enabled_effects(EffectsConfig(**on))) == set(EffectsConfig.__dataclass_fields__)
+    P = nominal_params(VEHICLE, EFFECTS_ON)
+    ctx = make_context(VEHICLE, EFFECTS_ON, [])
+    tables: dict[str, dict[str, float]] = {}
+    for c in CATALOG.values():
+        if c.emulator_table is not None:
+            entry = c.emulator_table(P, ctx)
+            assert entry is not None, c.name
+            tables[entry[0]] = entry[1]
+    assert set(tables) == set(EffectsConfig.__dataclass_fields__)
+    for name, table in tables.items():
+        cfg = getattr(EFFECTS_ON, name)
+        for key, value in table.items():
+            assert value == pytest.approx(getattr(cfg, key), rel=1e-9), (name, key)
+    # and each effect alone moves the replay's parameters off the nominal
+    P_nom = nominal_params(VEHICLE)
+    for name in EffectsConfig.__dataclass_fields__:
+        alone = EffectsConfig(**{name: getattr(EFFECTS_ON, name)})
+        assert nominal_params(VEHICLE, alone) != P_nom, name
 
 
 def test_the_truth_without_effects_is_the_companion_nominal_model() -> None:

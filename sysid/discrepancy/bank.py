@@ -31,32 +31,22 @@ import math
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from companion.config import VehicleParams, load_vehicle
-from sim_autopilot.config import (
-    AttitudeBias,
-    AttitudeResponse,
-    EmulatorConfig,
-    GroundEffect,
-    QuadraticDrag,
-    RateLimit,
-    ThrustCurve,
-    ThrustLag,
-)
-from sim_autopilot.wind.fields import Fan, WindField, rasterise_fans
-from sysid.discrepancy.catalog import CAUSE_NAMES
+from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES
+from sysid.discrepancy.causes.spec import Hidden, sign
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare
 from sysid.discrepancy.diagnose import DiagnoseOptions, Diagnosis, diagnose
 from sysid.discrepancy.fitting import Evaluator
 from sysid.discrepancy.logtiming import degrade
-from sysid.discrepancy.model import hover_command, make_context, nominal_params
-from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
+from sysid.discrepancy.model import make_context, nominal_params
+from sysid.discrepancy.synth import PHYSICS_DT, FlightSpec, fly, truth_from_vehicle
 from sysid.discrepancy.timing import TimingMode
 from windnav_config import config_path
 
@@ -64,7 +54,6 @@ VEHICLE = Path(config_path("vehicle", "hovergames_sim.toml"))
 NOISE = {"position": 0.005, "velocity": 0.01, "attitude": 0.003}
 ACC_NOISE = math.sqrt(2.0) * NOISE["velocity"] / (5 * 0.02)
 SOC = {"train": (1.0, 0.6, 0.3), "validate": (0.8, 0.5), "holdout": (0.4,)}
-PHYSICS_DT = 0.0025  # [s] the emulator step the flights use (its delay is a whole number of them)
 CONTROL_PERIOD = 0.05  # [s] the controller clock of the logged source (20 Hz)
 Source = Literal["emulator", "logged"]
 SOURCES: tuple[Source, ...] = ("emulator", "logged")
@@ -72,245 +61,18 @@ SOURCES: tuple[Source, ...] = ("emulator", "logged")
 controller at the log rate, logged exactly (commands stamped on the grid); ``logged``: the same
 physics, a 20 Hz controller at a random phase, and a real logger's timing (stamp jitter,
 dropped and repeated rows, read back through the CSV path: :mod:`.logtiming`)."""
-CHANNEL_OF = {
-    "delay": "att",
-    "attitude_gain": "att",
-    "attitude_time_constant": "att",
-    "attitude_bias": "att",
-    "rate_limit": "att",
-    "attitude_response": "att",
-    "linear_drag": "acc",
-    "quadratic_drag": "acc",
-    "wind": "acc_xy",
-}
-"""The channel of each cause's effect size (others: acc_z)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Hidden:
-    """A hidden effect: the truth's modification at magnitude ``s`` and the parameter the
-    analysis must recover (``expected(s)``: name in the finding, deviation from its null)."""
-
-    effect: str
-    apply: Callable[[EmulatorConfig, float], EmulatorConfig]
-    s_range: tuple[float, float]
-    increasing: bool
-    param: Callable[[float], dict[str, float]]
-    wind: Callable[[float], WindField | None] = lambda s: None
-    payload: Callable[[float, int], tuple[tuple[float, float], ...]] = lambda s, i: ()
-    info: dict[str, Any] = field(default_factory=dict)
-
-
-def _sign(rng: np.random.Generator) -> float:
-    return 1.0 if rng.random() < 0.5 else -1.0
+CHANNEL_OF = {name: c.size_channel for name, c in CATALOG.items()}
+"""The channel of each cause's effect size (the catalog's ``size_channel``)."""
+__all__ = ["Case", "Hidden", "Outcome", "confusion", "draw", "make_case", "run_case", "score"]
 
 
 def draw(effect: str, vehicle: VehicleParams, rng: np.random.Generator) -> Hidden:
-    """The shape of a hidden effect, from physical ranges (magnitude left to calibration)."""
-    a, th, b = vehicle.attitude, vehicle.thrust, vehicle.body
-    sg = _sign(rng)
-    rep = dataclasses.replace
-
-    if effect == "delay":
-        lo, hi = (0.003, 0.12) if sg > 0 else (0.003, 0.06)
-
-        def snapped(s: float) -> float:  # the emulator rounds the delay to its physics step
-            return round((a.delay + sg * s) / PHYSICS_DT) * PHYSICS_DT
-
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, attitude=rep(c.attitude, delay=snapped(s))),
-            (lo, hi),
-            True,
-            lambda s: {"delay": snapped(s) - a.delay},
-            info={"sign": sg},
-        )
-    if effect in ("attitude_gain", "attitude_time_constant", "attitude_bias"):
-        axes = [("roll",), ("pitch",), ("roll", "pitch")][int(rng.integers(0, 3))]
-        if effect == "attitude_gain":
-            rng_s = (0.003, 0.3)
-
-            def ap(c: EmulatorConfig, s: float) -> EmulatorConfig:
-                kw = {f"k_{ax}": getattr(a, f"k_{ax}") * (1 + sg * s) for ax in axes}
-                return rep(c, attitude=rep(c.attitude, **kw))
-
-            return Hidden(
-                effect,
-                ap,
-                rng_s,
-                True,
-                lambda s: {f"k_{ax}": getattr(a, f"k_{ax}") * sg * s for ax in axes},
-                info={"axes": axes, "sign": sg},
-            )
-        if effect == "attitude_time_constant":
-            rng_s = (0.01, 1.0) if sg > 0 else (0.01, 0.6)
-
-            def ap(c: EmulatorConfig, s: float) -> EmulatorConfig:
-                kw = {f"tau_{ax}": getattr(a, f"tau_{ax}") * (1 + sg * s) for ax in axes}
-                return rep(c, attitude=rep(c.attitude, **kw))
-
-            return Hidden(
-                effect,
-                ap,
-                rng_s,
-                True,
-                lambda s: {f"tau_{ax}": getattr(a, f"tau_{ax}") * sg * s for ax in axes},
-                info={"axes": axes, "sign": sg},
-            )
-        signs = {ax: _sign(rng) for ax in axes}
-
-        def ab(c: EmulatorConfig, s: float) -> EmulatorConfig:
-            bias = AttitudeBias(True, signs.get("roll", 0.0) * s, signs.get("pitch", 0.0) * s)
-            return rep(c, effects=rep(c.effects, attitude_bias=bias))
-
-        return Hidden(
-            effect,
-            ab,
-            (0.0003, 0.1),
-            True,
-            lambda s: {f"bias_{ax}": signs[ax] * s for ax in axes},
-            info={"axes": axes, "signs": signs},
-        )
-    if effect == "rate_limit":
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, effects=rep(c.effects, rate_limit=RateLimit(True, s))),
-            (0.5, 8.0),
-            False,
-            lambda s: {"max_rate": s},
-        )
-    if effect == "attitude_response":
-        tau = 0.5 * (a.tau_roll + a.tau_pitch)
-
-        def second(s: float) -> AttitudeResponse:  # c = s tau^2: zeta = 1 / (2 sqrt(s))
-            return AttitudeResponse(True, 1.0 / (tau * math.sqrt(s)), 0.5 / math.sqrt(s))
-
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, effects=rep(c.effects, attitude_response=second(s))),
-            (0.03, 2.0),
-            True,
-            lambda s: {f"omega_n_{ax}": second(s).natural_frequency for ax in ("roll", "pitch")},
-        )
-    if effect == "thrust_scale":
-        rng_s = (0.001, 0.25) if sg > 0 else (0.001, 0.2)
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, thrust=rep(c.thrust, a_T=th.a_T * (1 + sg * s))),
-            rng_s,
-            True,
-            lambda s: {"a_T": th.a_T * sg * s},
-            info={"sign": sg},
-        )
-    if effect == "thrust_offset":
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, thrust=rep(c.thrust, T_h=th.T_h + sg * s)),
-            (0.0002, 0.05),
-            True,
-            lambda s: {"T_h": sg * s},
-            info={"sign": sg},
-        )
-    if effect == "thrust_voltage":
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, thrust=rep(c.thrust, b_T=th.b_T + sg * s)),
-            (0.0005, 0.04),
-            True,
-            lambda s: {"b_T": sg * s},
-            info={"sign": sg},
-        )
-    if effect == "mass":
-        # a payload: the emulator normalises thrust by the body mass, as the vehicle file
-        rng_s = (0.002, 0.5) if sg > 0 else (0.002, 0.25)
-        return Hidden(
-            effect,
-            lambda c, s: c,
-            rng_s,
-            True,
-            lambda s: {"mass": sg * s * b.mass},
-            payload=lambda s, i: ((-1.0, sg * s * b.mass),),
-            info={"sign": sg},
-        )
-    if effect == "linear_drag":
-        rng_s = (0.02, 3.0) if sg > 0 else (0.02, 0.9)
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, body=rep(c.body, drag_kD=b.drag_kD * (1 + sg * s))),
-            rng_s,
-            True,
-            lambda s: {"drag_kD": b.drag_kD * sg * s},
-            info={"sign": sg},
-        )
-    if effect == "thrust_lag":
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, effects=rep(c.effects, thrust_lag=ThrustLag(True, s))),
-            (0.002, 0.2),
-            True,
-            lambda s: {"tau": s},
-        )
-    if effect == "quadratic_drag":
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, effects=rep(c.effects, quadratic_drag=QuadraticDrag(True, s))),
-            (0.001, 0.3),
-            True,
-            lambda s: {"coefficient": s},
-        )
-    if effect == "ground_effect":
-        return Hidden(
-            effect,
-            lambda c, s: rep(c, effects=rep(c.effects, ground_effect=GroundEffect(True, s))),
-            (0.01, 0.3),
-            True,
-            lambda s: {"rotor_radius": s},
-        )
-    if effect == "thrust_curve":
-        ref = hover_command(vehicle)
-        return Hidden(
-            effect,
-            lambda c, s: rep(
-                c, effects=rep(c.effects, thrust_curve=ThrustCurve(True, sg * s, ref))
-            ),
-            (0.01, 2.5),
-            True,
-            lambda s: {"curvature": sg * s},
-            info={"sign": sg},
-        )
-    if effect == "payload_change":
-        fracs = rng.uniform(0.25, 0.75, size=8)
-        rng_s = (0.002, 0.5) if sg > 0 else (0.002, 0.3)
-        return Hidden(
-            effect,
-            lambda c, s: c,
-            rng_s,
-            True,
-            lambda s: {"delta_mass": sg * s * b.mass},
-            payload=lambda s, i: ((float(fracs[i]), sg * s * b.mass),),  # time: fraction
-            info={"sign": sg, "fractions": fracs.tolist()},
-        )
-    if effect == "wind":
-        ang = rng.uniform(0.0, 2.0 * math.pi)
-        dist = rng.uniform(4.5, 6.0)
-        fx, fy = dist * math.cos(ang), dist * math.sin(ang)
-        direction = ang + math.pi + rng.uniform(-0.4, 0.4)
-        spread = math.radians(rng.uniform(10.0, 25.0))
-        decay = rng.uniform(6.0, 14.0)
-
-        def field_(s: float) -> WindField:
-            return rasterise_fans([Fan(fx, fy, direction, s, spread, decay, 1.5)])
-
-        return Hidden(
-            effect,
-            lambda c, s: c,
-            (0.01, 8.0),
-            True,
-            lambda s: {"rms_acc": s},  # replaced by the RMS along the flights
-            wind=field_,
-            info={"fan": (fx, fy, direction, spread, decay)},
-        )
-    raise ValueError(f"unknown effect {effect!r}")
+    """The shape of a hidden effect, from physical ranges (magnitude left to calibration): a
+    random sign, then the catalog entry's generator."""
+    if effect not in CATALOG:
+        raise ValueError(f"unknown effect {effect!r}")
+    sg = sign(rng)
+    return CATALOG[effect].generator(vehicle, rng, sg)
 
 
 @dataclass
@@ -410,7 +172,7 @@ def make_case(
         )
     rng = np.random.default_rng(seed)
     hidden = draw(effect, vehicle, rng)
-    ch = CHANNEL_OF.get(effect, "acc_z")
+    ch = CHANNEL_OF[effect]
     target = k * (NOISE["attitude"] if ch == "att" else ACC_NOISE)
     lo, hi = hidden.s_range
 
@@ -438,9 +200,8 @@ def make_case(
     reached = size(s)
     logs, truths = _flights(vehicle, hidden, s, seed, True, duration=duration, source=source)
     expected = hidden.param(s)
-    if effect == "wind":
-        w = np.concatenate([np.hypot(t["wind_x"], t["wind_y"]) for t in truths["train"]])
-        expected = {"rms_acc": float(np.sqrt(np.mean(w * w)))}
+    if hidden.expected_from_truth is not None:
+        expected = hidden.expected_from_truth(truths["train"])
     return Case(
         effect,
         seed,

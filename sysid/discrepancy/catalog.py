@@ -36,302 +36,87 @@ structural effects (something the simulation does not have; null = effect off)
 The definitions of the structural effects are those of the emulator
 (:mod:`sim_autopilot.physics.effects`), so that a finding can be written into an emulator file.
 
+Each cause is one entry of a family module of :mod:`sysid.discrepancy.causes` (attitude,
+thrust, mass, drag, wind), which holds everything the analysis knows about it: its replay
+parameters (null and emulator values), bounds, starts, testability rule, signature, bank
+generator and what a finding writes into the vehicle or emulator file (:mod:`.causes.spec`).
+Adding a cause is one entry in one of those modules (or a new module there).
+
 :data:`GATES` holds the thresholds of the selection (:mod:`.selection`); tests must not import
 them (they would test the thresholds against themselves).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import Literal
 
-Kind = Literal["parameter", "structural"]
-Transform = Literal["identity", "sqrt", "inverse", "rsqrt"]
-Group = Literal["attitude", "acc"]
-"""Which sub-model a cause belongs to: the attitude loop (roll and pitch channels, free-run
-replay) or the translational dynamics (acceleration channels, one-step prediction)."""
+from sysid.discrepancy.causes import discover
+from sysid.discrepancy.causes.spec import Cause, Group, Kind, ParamSpec, Transform
 
-PARAMETER_CAUSES: tuple[str, ...] = (
-    "delay",
-    "attitude_gain",
-    "attitude_time_constant",
-    "thrust_scale",
-    "thrust_offset",
-    "thrust_voltage",
-    "mass",
-    "linear_drag",
-)
-STRUCTURAL_CAUSES: tuple[str, ...] = (
-    "thrust_lag",
-    "quadratic_drag",
-    "ground_effect",
-    "attitude_bias",
-    "rate_limit",
-    "thrust_curve",
-    "payload_change",
-    "wind",
-    "attitude_response",
-)
-CAUSE_NAMES: tuple[str, ...] = PARAMETER_CAUSES + STRUCTURAL_CAUSES
+__all__ = [
+    "CATALOG",
+    "CAUSE_NAMES",
+    "GATES",
+    "PARAMETER_CAUSES",
+    "PARAM_SPECS",
+    "STRUCTURAL_CAUSES",
+    "Cause",
+    "Gates",
+    "Group",
+    "Kind",
+    "ParamSpec",
+    "Transform",
+    "fd_step",
+]
 
 
-@dataclass(frozen=True, slots=True)
-class ParamSpec:
-    """One parameter of a cause.
-
-    ``key`` the model parameter (:mod:`.model`); ``name`` as reported; ``unit``; ``lower``,
-    ``upper`` physical bounds of the *model* parameter; ``transform`` how the reported value
-    is made from the model value ("identity", "sqrt": the ground effect is fitted as R^2,
-    "inverse": the rate limit is fitted as 1 / max_rate); ``axis`` roll/pitch for per-axis
-    parameters; ``relative`` bounds are multiples of the nominal value rather than absolute;
-    ``timing``: a timing quantity (a delay, a lag, a time constant), which must differ from the
-    null by more than the commands' timing resolution (:mod:`.timing`): a constant timing
-    offset of the log up to one sample looks like a delay, and command instants known only to
-    one sample smear the response like a slower time constant.
-    """
-
-    key: str
-    name: str
-    unit: str
-    lower: float
-    upper: float
-    transform: Transform = "identity"
-    axis: str | None = None
-    relative: bool = False
-    timing: bool = False
+def _registry() -> dict[str, Cause]:
+    causes = discover()
+    names = [c.name for c in causes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate cause names in sysid.discrepancy.causes: {names}")
+    return {c.name: c for c in causes}
 
 
-@dataclass(frozen=True, slots=True)
-class Cause:
-    """A candidate cause: its parameters, sub-model, channel, signature variable and meaning;
-    ``also_free`` model parameters fitted with it (not tested against a null: the time
-    constants a second-order response reinterprets); ``separated_by``: for a rival the data
-    may not tell it from, the flight that would."""
-
-    name: str
-    kind: Kind
-    group: Group
-    params: tuple[ParamSpec, ...]
-    channel: str
-    signature: str
-    explains: str
-    also_free: tuple[str, ...] = ()
-    separated_by: tuple[tuple[str, str], ...] = ()
-
-    def separating_flight(self, rival: str) -> str | None:
-        """The flight that tells this cause from ``rival`` (either side's entry), if known."""
-        for name, flight in self.separated_by:
-            if name == rival:
-                return flight
-        other = CATALOG.get(rival)
-        if other is not None:
-            for name, flight in other.separated_by:
-                if name == self.name:
-                    return flight
-        return None
-
-    @property
-    def n_params(self) -> int:
-        """Number of free parameters (per-log parameters of payload_change counted once per log
-        by the fitter, not here)."""
-        return len(self.params)
-
-
-def _att(
-    name: str,
-    key: str,
-    unit: str,
-    lo: float,
-    hi: float,
-    tr: Transform = "identity",
-    timing: bool = False,
-) -> tuple[ParamSpec, ...]:
-    return tuple(
-        ParamSpec(f"{key}_{ax}", f"{name}_{ax}", unit, lo, hi, transform=tr, axis=ax, timing=timing)
-        for ax in ("roll", "pitch")
-    )
-
-
-CATALOG: dict[str, Cause] = {
-    c.name: c
-    for c in (
-        Cause(
-            "delay",
-            "parameter",
-            "attitude",
-            (ParamSpec("delay", "delay", "s", 0.0, 0.4, timing=True),),
-            "attitude",
-            "model attitude rate",
-            "roll/pitch residual proportional to the response rate, cross-correlated with the "
-            "command at small lags (response early or late)",
-        ),
-        Cause(
-            "attitude_gain",
-            "parameter",
-            "attitude",
-            _att("k", "k", "-", 0.3, 2.0),
-            "attitude",
-            "commanded angle",
-            "roll/pitch residual proportional to the commanded angle (steady-state error)",
-            separated_by=(
-                ("rate_limit", "attitude steps of several amplitudes, small (2 deg) to large"),
-            ),
-        ),
-        Cause(
-            "attitude_time_constant",
-            "parameter",
-            "attitude",
-            _att("tau", "tau", "s", 0.005, 1.0, timing=True),
-            "attitude",
-            "model attitude rate",
-            "roll/pitch residual in the transients only (response too fast or too slow), none "
-            "in steady state",
-        ),
-        Cause(
-            "thrust_scale",
-            "parameter",
-            "acc",
-            (ParamSpec("a_T", "a_T", "1/(m/s^2)", 0.25, 4.0, relative=True),),
-            "acc_z",
-            "thrust acceleration",
-            "vertical acceleration residual proportional to the thrust acceleration",
-        ),
-        Cause(
-            "thrust_offset",
-            "parameter",
-            "acc",
-            (ParamSpec("T_h", "T_h", "-", 0.01, 0.99),),
-            "acc_z",
-            "constant",
-            "constant vertical acceleration residual (hover command off)",
-        ),
-        Cause(
-            "thrust_voltage",
-            "parameter",
-            "acc",
-            (ParamSpec("b_T", "b_T", "1/V", -1.0, 1.0),),
-            "acc_z",
-            "battery voltage",
-            "vertical acceleration residual that follows the battery voltage",
-        ),
-        Cause(
-            "mass",
-            "parameter",
-            "acc",
-            (ParamSpec("payload", "mass", "kg", -0.5, 3.0, relative=True),),
-            "acc_z",
-            "thrust acceleration",
-            "acceleration residual proportional to the thrust (and a little to the drag): a "
-            "heavier or lighter vehicle than the file",
-            separated_by=(
-                (
-                    "thrust_scale",
-                    "a hover with a known added mass (sysid's hover-with-weights routine): the "
-                    "hover command then moves by the mass ratio",
-                ),
-            ),
-        ),
-        Cause(
-            "linear_drag",
-            "parameter",
-            "acc",
-            (ParamSpec("kD", "drag_kD", "kg/s", 0.0, 10.0),),
-            "acc",
-            "velocity",
-            "acceleration residual proportional to the velocity, opposing it",
-            separated_by=(("quadratic_drag", "steady legs at several speeds (1 to 5 m/s)"),),
-        ),
-        Cause(
-            "thrust_lag",
-            "structural",
-            "acc",
-            (ParamSpec("lag_tau", "tau", "s", 0.0, 1.0, timing=True),),
-            "acc_z",
-            "thrust command rate",
-            "vertical acceleration residual opposite to the rate of the thrust command (the "
-            "thrust arrives late)",
-        ),
-        Cause(
-            "quadratic_drag",
-            "structural",
-            "acc",
-            (ParamSpec("quad_c", "coefficient", "kg/m", 0.0, 5.0),),
-            "acc",
-            "speed times velocity",
-            "acceleration residual growing with the square of the speed, opposing the velocity",
-        ),
-        Cause(
-            "ground_effect",
-            "structural",
-            "acc",
-            (ParamSpec("ge_R2", "rotor_radius", "m", 0.0, 1.0, transform="sqrt"),),
-            "acc_z",
-            "altitude",
-            "upward vertical acceleration residual near the ground only (z of a few rotor radii)",
-        ),
-        Cause(
-            "attitude_bias",
-            "structural",
-            "attitude",
-            _att("bias", "bias", "rad", -0.3, 0.3),
-            "attitude",
-            "constant",
-            "constant roll/pitch residual (IMU misalignment or CG offset)",
-        ),
-        Cause(
-            "rate_limit",
-            "structural",
-            "attitude",
-            (ParamSpec("inv_rate", "max_rate", "rad/s", 0.0, 20.0, transform="inverse"),),
-            "attitude",
-            "model attitude rate",
-            "roll/pitch residual after large command steps only (the response ramps instead of "
-            "following the exponential), none after small ones",
-        ),
-        Cause(
-            "thrust_curve",
-            "structural",
-            "acc",
-            (ParamSpec("curvature", "curvature", "-", -3.0, 3.0),),
-            "acc_z",
-            "thrust command",
-            "vertical acceleration residual that grows with the distance of the command from "
-            "hover (nonlinear thrust curve)",
-        ),
-        Cause(
-            "payload_change",
-            "structural",
-            "acc",
-            (ParamSpec("dm", "delta_mass", "kg", -0.5, 3.0, relative=True),),
-            "acc_z",
-            "time",
-            "vertical acceleration residual that steps at one time in a log and stays "
-            "(a payload picked up or dropped)",
-        ),
-        Cause(
-            "wind",
-            "structural",
-            "acc",
-            (ParamSpec("wind_rms", "rms_acc", "m/s^2", 0.0, 50.0),),
-            "acc_xy",
-            "position",
-            "horizontal acceleration residual that depends on where the vehicle is, not on how "
-            "it flies: a wind field (hand it over to the GP disturbance map)",
-        ),
-        Cause(
-            "attitude_response",
-            "structural",
-            "attitude",
-            _att("omega_n", "c2", "rad/s", 0.0, 0.05, "rsqrt"),
-            "attitude",
-            "model attitude rate",
-            "roll/pitch residual that oscillates after command steps or starts late and "
-            "catches up (an S-shaped step response): the attitude loop is not first order",
-            also_free=("tau_roll", "tau_pitch"),
-        ),
-    )
-}
+CATALOG: dict[str, Cause] = _registry()
 """The catalog, by name, in reporting order (parameter mismatches first)."""
+PARAMETER_CAUSES: tuple[str, ...] = tuple(n for n, c in CATALOG.items() if c.kind == "parameter")
+STRUCTURAL_CAUSES: tuple[str, ...] = tuple(n for n, c in CATALOG.items() if c.kind == "structural")
+CAUSE_NAMES: tuple[str, ...] = PARAMETER_CAUSES + STRUCTURAL_CAUSES
+PARAM_SPECS: dict[str, ParamSpec] = {ps.key: ps for c in CATALOG.values() for ps in c.all_params}
+"""Every cause's parameters (of every form), by model key."""
+
+
+def _symmetric(c: Cause) -> Cause:
+    """``c`` with its rivals' separating flights too (either entry may name the flight)."""
+    own = {name for name, _ in c.separated_by}
+    extra = tuple(
+        (o.name, flight)
+        for o in CATALOG.values()
+        for name, flight in o.separated_by
+        if name == c.name and o.name not in own
+    )
+    return dataclasses.replace(c, separated_by=c.separated_by + extra) if extra else c
+
+
+CATALOG = {n: _symmetric(c) for n, c in CATALOG.items()}
+
+
+def fd_step(key: str, value: float, m_body: float, h: float) -> float:
+    """The forward-difference step of model parameter ``key`` at ``value`` (``m_body`` [kg] the
+    vehicle file's mass, ``h`` [s] the grid step)."""
+    ps = PARAM_SPECS.get(key)
+    if ps is not None:
+        return ps.step(value, m_body)
+    for c in CATALOG.values():
+        if c.event is not None and key.startswith(c.event.prefix):
+            return c.event.fd_step(h)
+        if c.fd_step is not None:
+            step = c.fd_step(key, h)
+            if step is not None:
+                return step
+    raise KeyError(f"no cause owns the model parameter {key!r}")
 
 
 @dataclass(frozen=True, slots=True)

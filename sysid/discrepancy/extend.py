@@ -10,19 +10,22 @@ and the updated vehicle file (the schema of config/vehicle/*.toml).
 - ``payload_change`` and ``wind`` are not file parameters: the first is an event (emulator
   ``--payload`` / PARAM_SET ``SIM_PAYLOAD_KG`` at the time found), the second is handed over to
   the GP disturbance map; both are written as comments.
+
+What each cause writes is its catalog entry's (:mod:`.causes`): ``vehicle_file`` (the base
+values it sets), ``emulator_table`` (the ``[effects.*]`` table it switches on) or ``note``
+(the comment lines of a finding no file can hold).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from companion.config import AttitudeParams, BodyParams, ThrustParams, VehicleParams
 from sim_autopilot.config import EmulatorConfig
 from sim_autopilot.physics.effects import enabled_effects
+from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.diagnose import Diagnosis, Finding
-from sysid.discrepancy.model import second_order_of
 
 DEFAULT_BATTERY = (
     "cells = 4\ncapacity_Ah = 5.0\ninternal_resistance = 0.030\nidle_current = 1.0\n"
@@ -30,8 +33,7 @@ DEFAULT_BATTERY = (
 )
 DEFAULT_SENSORS = "position_noise = 0.002\nvelocity_noise = 0.003\nattitude_noise = 0.001\n"
 DEFAULT_AUTOPILOT = (
-    "offboard_loss_timeout = 1.0\ntakeoff_altitude = 2.5\n"
-    "land_speed = 0.7\nmax_tilt = 0.87\n"
+    "offboard_loss_timeout = 1.0\ntakeoff_altitude = 2.5\nland_speed = 0.7\nmax_tilt = 0.87\n"
 )
 
 
@@ -40,35 +42,30 @@ def _f(v: float) -> str:
     return s if any(c in s for c in ".en") else s + ".0"
 
 
+VEHICLE_LAYOUT: dict[str, tuple[str, ...]] = {
+    "attitude": ("k_roll", "k_pitch", "tau_roll", "tau_pitch", "delay"),
+    "thrust": ("a_T", "b_T", "T_h", "U_ref"),
+    "body": ("mass", "drag_kD", "radius"),
+}
+"""The base sections of a vehicle file (config/vehicle/*.toml), in their order."""
+
+
 def base_values(d: Diagnosis) -> dict[str, dict[str, float]]:
-    """The base sections after the findings (mass folded into a_T and body.mass)."""
-    P0, P1 = d.nominal, d.extended
+    """The base sections after the findings: each parameter cause's ``vehicle_file`` values,
+    of the nominal model, overwritten by the found causes' fitted ones; then ``a_T`` rescaled
+    by the mass ratio (the companion and the emulator normalise thrust by the file's mass)."""
     v = d.vehicle
-    found = {f.effect for f in d.findings}
     m_b = v.body.mass
-    m_new = m_b + (P1["payload"] if "mass" in found else 0.0)
-    a_T = P1["a_T"] if ("thrust_scale" in found or "mass" in found) else P0["a_T"]
-    a_T = a_T * m_new / m_b
-
-    def pick(effect: str, key: str) -> float:
-        return P1[key] if effect in found else P0[key]
-
-    return {
-        "attitude": {
-            "k_roll": pick("attitude_gain", "k_roll"),
-            "k_pitch": pick("attitude_gain", "k_pitch"),
-            "tau_roll": pick("attitude_time_constant", "tau_roll"),
-            "tau_pitch": pick("attitude_time_constant", "tau_pitch"),
-            "delay": pick("delay", "delay"),
-        },
-        "thrust": {
-            "a_T": a_T,
-            "b_T": pick("thrust_voltage", "b_T"),
-            "T_h": pick("thrust_offset", "T_h"),
-            "U_ref": v.thrust.U_ref,
-        },
-        "body": {"mass": m_new, "drag_kD": pick("linear_drag", "kD"), "radius": v.body.radius},
-    }
+    found = {f.effect for f in d.findings}
+    vals: dict[str, float] = {"thrust.U_ref": v.thrust.U_ref, "body.radius": v.body.radius}
+    for cause in CATALOG.values():
+        if cause.vehicle_file is not None:
+            vals.update(cause.vehicle_file(d.nominal, m_b))
+    for name, cause in CATALOG.items():
+        if cause.vehicle_file is not None and name in found:
+            vals.update(cause.vehicle_file(d.extended, m_b))
+    vals["thrust.a_T"] = vals["thrust.a_T"] * vals["body.mass"] / m_b
+    return {sec: {k: vals[f"{sec}.{k}"] for k in keys} for sec, keys in VEHICLE_LAYOUT.items()}
 
 
 def _sections(vals: Mapping[str, Mapping[str, float]], changed: set[str]) -> list[str]:
@@ -87,21 +84,12 @@ def _changed(d: Diagnosis, file: str) -> set[str]:
 
 
 def _event_comments(findings: Sequence[Finding]) -> list[str]:
+    """The catalog's ``note`` of each finding no file can hold (an event, a wind map)."""
     out: list[str] = []
     for f in findings:
-        if f.effect == "payload_change":
-            dm = f.parameters["delta_mass"]
-            times = {k: v for k, v in f.parameters.items() if k.startswith("t_change")}
-            out.append(
-                f"# payload_change: a mass step of {dm:+.4g} kg in each log ({times}); not a file"
-            )
-            out.append("# parameter: fly the emulator with --payload or PARAM_SET SIM_PAYLOAD_KG.")
-        if f.effect == "wind":
-            out.append(
-                f"# wind: a position-dependent horizontal force, RMS {f.parameters['rms_acc']:.3g}"
-                " m/s^2 along the flown path;"
-            )
-            out.append("# hand it over to the GP disturbance map (companion gp), not to this file.")
+        note = CATALOG[f.effect].note
+        if note is not None:
+            out += note(f.parameters)
     return out
 
 
@@ -111,7 +99,7 @@ def vehicle_toml(d: Diagnosis, source: str) -> str:
         f"# Updated by `sysid diagnose` from {source}: the base parameters the discrepancy",
         "# analysis changed are marked; see report.json (parameter_updates) for the evidence.",
     ]
-    struct = [f.effect for f in d.findings if f.effect not in _VEHICLE_EFFECTS]
+    struct = [f.effect for f in d.findings if CATALOG[f.effect].vehicle_file is None]
     if struct:
         head.append(
             "# Effects found that a vehicle file cannot hold (see the extended emulator file): "
@@ -119,18 +107,6 @@ def vehicle_toml(d: Diagnosis, source: str) -> str:
         )
     head.append("")
     return "\n".join(head + _sections(base_values(d), _changed(d, "vehicle")))
-
-
-_VEHICLE_EFFECTS = {
-    "delay",
-    "attitude_gain",
-    "attitude_time_constant",
-    "thrust_scale",
-    "thrust_offset",
-    "thrust_voltage",
-    "mass",
-    "linear_drag",
-}
 
 
 def emulator_toml(d: Diagnosis, emulator: EmulatorConfig | None, wind_file: str) -> str:
@@ -186,25 +162,15 @@ def emulator_toml(d: Diagnosis, emulator: EmulatorConfig | None, wind_file: str)
                 tables[name] = {
                     k: float(getattr(cfg, k)) for k in cfg.__dataclass_fields__ if k != "enabled"
                 }
-    if "thrust_lag" in found:
-        tables["thrust_lag"] = {"tau": P1["lag_tau"]}
-    if "quadratic_drag" in found:
-        tables["quadratic_drag"] = {"coefficient": P1["quad_c"]}
-    if "ground_effect" in found:
-        tables["ground_effect"] = {"rotor_radius": math.sqrt(max(P1["ge_R2"], 0.0))}
-    if "attitude_bias" in found:
-        tables["attitude_bias"] = {"roll": P1["bias_roll"], "pitch": P1["bias_pitch"]}
-    if "rate_limit" in found and P1["inv_rate"] > 0:
-        tables["rate_limit"] = {"max_rate": min(1.0 / P1["inv_rate"], 20.0)}
-    if "thrust_curve" in found and d.ctx is not None:
-        tables["thrust_curve"] = {"curvature": P1["curvature"], "T_c_ref": d.ctx.T_c_ref}
-    if "attitude_response" in found:
-        wn, zeta = second_order_of(P1)
-        tables["attitude_response"] = {"natural_frequency": wn, "damping": zeta}
-    if "thrust_voltage" in found and d.ctx is not None and d.ctx.voltage_power:
-        tables["voltage_dependence"] = {"exponent": P1["volt_exp"]}
+    written: set[str] = set()
+    for name, cause in CATALOG.items():  # the catalog's emulator_table of each found effect
+        table = cause.emulator_table
+        entry = table(P1, d.ctx) if (table and name in found and d.ctx is not None) else None
+        if entry is not None:
+            tables[entry[0]] = entry[1]
+            written.add(entry[0])
     for name, kv in tables.items():
-        mark = "  # found by the discrepancy analysis" if name in found else ""
+        mark = "  # found by the discrepancy analysis" if name in written else ""
         lines.append(f"[effects.{name}]{mark}")
         lines.append("enabled = true")
         lines += [f"{k} = {_f(v)}" for k, v in kv.items()]

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from sysid.discrepancy.catalog import fd_step
 from sysid.discrepancy.data import FloatArray, Track
 from sysid.discrepancy.model import (
     AXES,
@@ -41,45 +42,6 @@ ATT_CHANNELS = ("roll", "pitch")
 ACC_CHANNELS = ("acc_x", "acc_y", "acc_z")
 POS_CHANNELS = ("pos_x", "pos_y", "pos_z")
 GROUP_CHANNELS: dict[str, tuple[str, ...]] = {"attitude": ATT_CHANNELS, "acc": ACC_CHANNELS}
-
-FD_STEP: dict[str, float] = {
-    "delay": 1e-3,
-    "k_roll": 1e-3,
-    "k_pitch": 1e-3,
-    "tau_roll": 2e-4,
-    "tau_pitch": 2e-4,
-    "bias_roll": 1e-4,
-    "bias_pitch": 1e-4,
-    "inv_rate": 5e-3,
-    "a_T": 1e-5,
-    "b_T": 1e-4,
-    "T_h": 1e-4,
-    "volt_exp": 1e-3,
-    "curvature": 1e-3,
-    "lag_tau": 1e-3,
-    "ge_R2": 1e-4,
-    "payload": 1e-3,
-    "kD": 1e-3,
-    "quad_c": 1e-3,
-    "dm": 1e-3,
-    "c2_roll": 2e-5,
-    "c2_pitch": 2e-5,
-}
-"""Forward-difference steps of the Jacobian (absolute, in the parameter's unit)."""
-
-
-def fd_step(key: str, value: float, ctx_mass: float, h: float) -> float:
-    """The forward-difference step of ``key`` at ``value``."""
-    if key.startswith("t_change@"):
-        return 0.5 * h
-    if key.startswith("wind_"):
-        return 1e-3
-    step = FD_STEP[key]
-    if key in ("payload", "dm"):
-        return step * ctx_mass
-    if key == "a_T":
-        return max(step, 1e-3 * abs(value))
-    return step
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,8 +23,9 @@ measured commands and voltage instead of the emulator's own battery:
 - position: ``horizon`` steps ahead from the measured position and velocity with the simulated
   attitude (a short-horizon prediction; closed-loop data diverge in a free run).
 
-Parameter keys (:data:`BASE_KEYS`, plus ``t_change@<track>`` and ``wind_x@<k>``,
-``wind_y@<k>``) are documented in :mod:`.catalog`.
+Parameter keys (those of :func:`nominal_params`, plus ``t_change@<track>`` and ``wind_x@<k>``,
+``wind_y@<k>``) belong to the catalog's causes (:mod:`.catalog`, :mod:`.causes`), which give
+their null values, their values in an emulator file and the constants they fix.
 """
 
 from __future__ import annotations
@@ -40,37 +41,15 @@ from scipy.signal import lfilter, lfiltic
 
 from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig
+from sysid.discrepancy.catalog import CATALOG
+from sysid.discrepancy.causes.attitude import second_order_of as second_order_of
+from sysid.discrepancy.causes.spec import G as G
+from sysid.discrepancy.causes.spec import hover_command as hover_command
 from sysid.discrepancy.data import FloatArray, Track, thrust_axis, window_mean
 from sysid.discrepancy.timing import steps_of
 
-G = 9.81
-"""Gravity [m/s^2], as the emulator and the thesis."""
-
 Params = Mapping[str, float]
 
-BASE_KEYS: tuple[str, ...] = (
-    "delay",
-    "k_roll",
-    "k_pitch",
-    "tau_roll",
-    "tau_pitch",
-    "bias_roll",
-    "bias_pitch",
-    "inv_rate",
-    "a_T",
-    "b_T",
-    "T_h",
-    "volt_exp",
-    "curvature",
-    "lag_tau",
-    "ge_R2",
-    "payload",
-    "kD",
-    "quad_c",
-    "dm",
-    "c2_roll",
-    "c2_pitch",
-)
 AXES: tuple[str, ...] = ("roll", "pitch")
 C2_FIRST_ORDER = 1e-6
 """``c = 1 / omega_n^2`` [s^2] below which the attitude loop is replayed as first order
@@ -133,87 +112,36 @@ class Context:
 def nominal_params(
     vehicle: VehicleParams, effects: EffectsConfig | None = None
 ) -> dict[str, float]:
-    """The simulation as given: the vehicle file, plus the effects an emulator file switches on."""
-    a, th, b = vehicle.attitude, vehicle.thrust, vehicle.body
-    P = {
-        "delay": a.delay,
-        "k_roll": a.k_roll,
-        "k_pitch": a.k_pitch,
-        "tau_roll": a.tau_roll,
-        "tau_pitch": a.tau_pitch,
-        "bias_roll": 0.0,
-        "bias_pitch": 0.0,
-        "inv_rate": 0.0,
-        "a_T": th.a_T,
-        "b_T": th.b_T,
-        "T_h": th.T_h,
-        "volt_exp": 0.0,
-        "curvature": 0.0,
-        "lag_tau": 0.0,
-        "ge_R2": 0.0,
-        "payload": 0.0,
-        "kD": b.drag_kD,
-        "quad_c": 0.0,
-        "dm": 0.0,
-        "c2_roll": 0.0,
-        "c2_pitch": 0.0,
-    }
+    """The simulation as given: every cause's null values from the vehicle file, plus the
+    values of the effects an emulator file switches on (the catalog's ``null`` and
+    ``emulator`` hooks)."""
+    P: dict[str, float] = {}
+    for cause in CATALOG.values():
+        P.update(cause.null(vehicle))
     if effects is not None:
-        if effects.thrust_lag.enabled:
-            P["lag_tau"] = effects.thrust_lag.tau
-        if effects.quadratic_drag.enabled:
-            P["quad_c"] = effects.quadratic_drag.coefficient
-        if effects.ground_effect.enabled:
-            P["ge_R2"] = effects.ground_effect.rotor_radius**2
-        if effects.attitude_bias.enabled:
-            P["bias_roll"] = effects.attitude_bias.roll
-            P["bias_pitch"] = effects.attitude_bias.pitch
-        if effects.rate_limit.enabled:
-            P["inv_rate"] = 1.0 / effects.rate_limit.max_rate
-        if effects.thrust_curve.enabled:
-            P["curvature"] = effects.thrust_curve.curvature
-        if effects.voltage_dependence.enabled:
-            P["volt_exp"] = effects.voltage_dependence.exponent
-        ar = effects.attitude_response
-        if ar.enabled:
-            for ax in AXES:
-                P[f"c2_{ax}"] = 1.0 / ar.natural_frequency**2
-                P[f"tau_{ax}"] = 2.0 * ar.damping / ar.natural_frequency
+        for cause in CATALOG.values():
+            P.update(cause.emulator(effects))
     return P
-
-
-def second_order_of(P: Mapping[str, float]) -> tuple[float, float]:
-    """(natural frequency [rad/s], damping) of a fitted second-order attitude loop, the mean of
-    the axes fitted (the emulator's effect has one for both axes)."""
-    axes = [ax for ax in ("roll", "pitch") if P.get(f"c2_{ax}", 0.0) > 0.0]
-    wn = [1.0 / math.sqrt(P[f"c2_{ax}"]) for ax in axes]
-    zeta = [P[f"tau_{ax}"] * w / 2.0 for ax, w in zip(axes, wn, strict=True)]
-    # within the emulator's ranges (sim_autopilot.config.AttitudeResponse)
-    return float(np.clip(np.mean(wn), 2.0, 200.0)), float(np.clip(np.mean(zeta), 0.1, 3.0))
-
-
-def hover_command(vehicle: VehicleParams) -> float:
-    """The nominal hover command ``a_T g + T_h`` at ``U = U_ref``."""
-    return vehicle.thrust.a_T * G + vehicle.thrust.T_h
 
 
 def make_context(
     vehicle: VehicleParams, effects: EffectsConfig | None, tracks: list[Track]
 ) -> Context:
-    """The context of a diagnosis: constants from the files, the wind basis from the tracks."""
-    T_c_ref = hover_command(vehicle)
-    power = False
-    if effects is not None:
-        if effects.thrust_curve.enabled:
-            T_c_ref = effects.thrust_curve.T_c_ref
-        power = effects.voltage_dependence.enabled
-    return Context(
+    """The context of a diagnosis: constants from the files (and the constants the effects an
+    emulator file switches on fix: the catalog's ``context`` hooks), the wind basis from the
+    tracks."""
+    ctx = Context(
         m_body=vehicle.body.mass,
         U_ref=vehicle.thrust.U_ref,
-        T_c_ref=T_c_ref,
-        voltage_power=power,
+        T_c_ref=hover_command(vehicle),
+        voltage_power=False,
         wind=wind_basis_for(tracks),
     )
+    if effects is not None:
+        for cause in CATALOG.values():
+            if cause.context is not None:
+                ctx = cause.context(ctx, effects)
+    return ctx
 
 
 # -- attitude -------------------------------------------------------------------------------------

@@ -51,6 +51,7 @@ from sysid.discrepancy.fitting import (
     Evaluator,
     FitResult,
     Fitter,
+    Residuals,
     delta_loglik,
     roughness_scale,
 )
@@ -72,20 +73,6 @@ from sysid.discrepancy.stats import (
 logger = logging.getLogger(__name__)
 
 ACC_INDEX = {"acc_x": 0, "acc_y": 1, "acc_z": 2}
-
-BASE_REFIT_KEYS: dict[str, tuple[str, ...]] = {
-    "attitude": ("delay", "k_roll", "k_pitch", "tau_roll", "tau_pitch"),
-    "acc": ("a_T", "T_h", "b_T", "kD"),
-}
-
-
-def change_window(tr: Track) -> tuple[float, float]:
-    """Where a payload change may lie in a log [s]: after the first tenth of its airborne time
-    (earlier, a step is indistinguishable from a constant mass) up to just past its end (no
-    change in this log)."""
-    t0 = float(tr.t[tr.segments[0][0]])
-    t1 = float(tr.t[tr.segments[-1][1] - 1])
-    return t0 + 0.1 * (t1 - t0), t1 + tr.h
 
 
 def primary_channels(cause: Cause, axes: Sequence[str]) -> tuple[str, ...]:
@@ -184,144 +171,66 @@ class Selector:
     # -- parameters ------------------------------------------------------------------------------
 
     def _bounds(self) -> dict[str, tuple[float, float]]:
-        P0 = self.prob.nominal
-        m = self.prob.ctx.m_body
+        """Every cause's bounds, from the catalog: its parameters' (:meth:`ParamSpec.bounds`),
+        its per-log event keys' and its other keys' (the ``bounds`` hook)."""
+        prob = self.prob
         out: dict[str, tuple[float, float]] = {}
         for cause in CATALOG.values():
-            for ps in cause.params:
-                if ps.relative:  # the masses: multiples of the body's; others of the nominal
-                    ref = m if ps.key in ("payload", "dm") else P0[ps.key]
-                    out[ps.key] = (
-                        min(ps.lower * ref, ps.upper * ref),
-                        max(ps.lower * ref, ps.upper * ref),
-                    )
-                else:
-                    out[ps.key] = (ps.lower, ps.upper)
-        out["volt_exp"] = (0.0, 6.0)
-        for tr in self.prob.train + self.prob.validate:
-            out[f"t_change@{tr.index}"] = change_window(tr)
-        for i in range(self.prob.ctx.wind.size):
-            out[f"wind_x@{i}"] = (-50.0, 50.0)
-            out[f"wind_y@{i}"] = (-50.0, 50.0)
+            for ps in cause.all_params:
+                out[ps.key] = ps.bounds(prob.nominal, prob.ctx.m_body)
+            if cause.event is not None:
+                for tr in prob.train + prob.validate:
+                    (key,) = cause.event.keys([tr])
+                    out[key] = cause.event.window(tr)
+            if cause.bounds is not None:
+                out.update(cause.bounds(prob))
         return out
 
     def keys(self, cause: str) -> tuple[str, ...]:
-        """Model parameters a cause frees."""
+        """Model parameters a cause frees: its ``keys`` hook, or its parameters on the testable
+        axes and its ``also_free`` keys; then its per-log event keys on the training logs."""
         c = CATALOG[cause]
-        if cause == "payload_change":
-            return ("dm", *(f"t_change@{tr.index}" for tr in self.prob.train))
-        if cause == "wind":
-            k = self.prob.ctx.wind.size
-            return tuple(f"wind_x@{i}" for i in range(k)) + tuple(f"wind_y@{i}" for i in range(k))
-        if cause == "thrust_voltage" and self.prob.ctx.voltage_power:
-            return ("volt_exp",)
-        out = []
-        for ps in c.params:
-            if ps.axis is not None and ps.axis not in self.prob.axes:
-                continue
-            out.append(ps.key)
-        out.extend(k for k in c.also_free if k.rsplit("_", 1)[-1] in self.prob.axes)
+        if c.keys is not None:
+            out = list(c.keys(self))
+        else:
+            out = [ps.key for ps in c.params if ps.axis is None or ps.axis in self.prob.axes]
+            out.extend(k for k in c.also_free if k.rsplit("_", 1)[-1] in self.prob.axes)
+        if c.event is not None:
+            out.extend(c.event.keys(self.prob.train))
         return tuple(out)
 
     def q(self, cause: str) -> int:
         return len(self.keys(cause))
 
     def starts(self, cause: str, P: Mapping[str, float]) -> list[dict[str, float]]:
-        """Starting points of a cause's parameters (the fit refines the best)."""
-        m = self.prob.ctx.m_body
-        r = self.prob.radius
-        if cause == "delay":
-            return [{"delay": float(d)} for d in np.arange(0.0, 0.3 + 1e-9, self.h / 2.0)]
-        if cause == "rate_limit":
-            return [{"inv_rate": 1.0 / v} for v in (0.3, 0.5, 0.8, 1.2, 2.0, 3.0, 5.0, 8.0)]
-        if cause == "thrust_lag":
-            return [{"lag_tau": v} for v in (0.01, 0.03, 0.08, 0.2)]
-        if cause == "attitude_response":
-            out = []
-            for wn in (6.0, 10.0, 16.0, 25.0, 40.0):
-                for zeta in (0.5, 0.8, 1.2):
-                    out.append(
-                        {k: (1.0 / wn**2 if k.startswith("c2") else 2.0 * zeta / wn)
-                         for k in self.keys(cause)}
-                    )  # fmt: skip
-            return out
-        if cause == "ground_effect":
-            return [{"ge_R2": (f * r) ** 2} for f in (0.1, 0.25, 0.5, 1.0)]
-        if cause == "quadratic_drag":
-            return [{"quad_c": f * m} for f in (0.003, 0.02, 0.07, 0.2)]
-        if cause == "thrust_curve":
-            return [{"curvature": v} for v in (-1.0, -0.3, 0.3, 1.0)]
-        if cause == "mass":
-            return [{"payload": f * m} for f in (-0.2, 0.1, 0.3)]
-        if cause == "payload_change":
-            return [self._payload_start(P)]
-        if cause == "wind":
-            return [self._wind_start(P)]
-        return []
+        """Starting points of a cause's parameters (the catalog's ``starts``; the fit refines
+        the best)."""
+        c = CATALOG[cause]
+        return c.starts(self, P) if c.starts is not None else []
 
-    def _payload_start(self, P: Mapping[str, float]) -> dict[str, float]:
-        """Change time per log from a scan of the vertical residual (a mass step scales the
-        thrust acceleration), then the shared step by least squares."""
-        ctx = self.prob.ctx
-        m0 = ctx.m_body + P["payload"]
-        out: dict[str, float] = {}
-        num = den = 0.0
-        for tr in self.prob.train:
-            if not len(tr.win_start):
-                out[f"t_change@{tr.index}"] = float(tr.t[-1])
-                continue
-            meas, pred = acc_windows(tr, P, ctx)
-            r = meas[:, 2] - pred[:, 2]
-            g = -window_mean(thrust_series(tr, P, ctx), tr.win_start, tr.window) / m0
-            tw = tr.t[tr.win_start]
-            # SSE reduction of r = beta g 1[t > tau] for tau at each window start
-            rg = np.cumsum((r * g)[::-1])[::-1]
-            gg = np.cumsum((g * g)[::-1])[::-1]
-            gain = rg * rg / np.maximum(gg, 1e-12)
-            gain[tw < change_window(tr)[0]] = 0.0  # a change at the very start is a mass
-            i = int(np.argmax(gain))
-            out[f"t_change@{tr.index}"] = float(tw[i])
-            num += float(rg[i])
-            den += float(gg[i])
-        dm = num / den if den > 0 else 0.1 * ctx.m_body
-        lo, hi = self.bounds["dm"]
-        out["dm"] = min(max(dm, lo), hi)
-        return out
+    # -- what the catalog's hooks see (causes.spec.FitView) --------------------------------------
 
-    def _wind_features(self, tracks: Sequence[Track]) -> tuple[FloatArray, list[int]]:
-        rows = []
-        sizes = []
-        for tr in tracks:
-            if not len(tr.win_start):
-                sizes.append(0)
-                continue
-            phi = self.prob.ctx.wind.features(tr.p_mid[:, 0], tr.p_mid[:, 1])
-            rows.append(window_mean(phi, tr.win_start, tr.window))
-            sizes.append(len(tr.win_start))
-        return (np.concatenate(rows) if rows else np.zeros((0, self.prob.ctx.wind.size))), sizes
+    def train_residuals(self, P: Mapping[str, float], channels: Sequence[str]) -> Residuals:
+        """Residuals of ``channels`` on the training logs under ``P``."""
+        return self.ev_train.residuals(P, channels)
 
-    def _wind_start(self, P: Mapping[str, float]) -> dict[str, float]:
-        """Wind coefficients by ridge least squares on the horizontal residual."""
-        ctx = self.prob.ctx
-        Phi, _ = self._wind_features(self.prob.train)
-        res = self.ev_train.residuals(P, ("acc_x", "acc_y"))
-        out: dict[str, float] = {}
-        A = Phi.T @ Phi + 1e-6 * len(Phi) * np.eye(Phi.shape[1])
-        for axis in ("x", "y"):
-            r = res.cat(f"acc_{axis}")
-            base = np.array([P.get(f"wind_{axis}@{i}", 0.0) for i in range(ctx.wind.size)])
-            coef = np.linalg.solve(A, Phi.T @ r) + base
-            for i, v in enumerate(coef.tolist()):
-                out[f"wind_{axis}@{i}"] = float(np.clip(v, -50.0, 50.0))
-        return out
+    def acc_windows(self, tr: Track, P: Mapping[str, float]) -> tuple[FloatArray, FloatArray]:
+        """(measured, predicted) window-mean accelerations of ``tr`` [m/s^2]."""
+        return acc_windows(tr, P, self.prob.ctx)
+
+    def thrust_windows(self, tr: Track, P: Mapping[str, float]) -> FloatArray:
+        """Window-mean thrust acceleration of the vehicle's mass under ``P`` [m/s^2]."""
+        return window_mean(thrust_series(tr, P, self.prob.ctx), tr.win_start, tr.window)
 
     def params_with(self, P: Mapping[str, float], causes: Sequence[str]) -> dict[str, float]:
-        """``P`` with the keys of ``causes`` present (wind and change times start at null)."""
+        """``P`` with the keys of ``causes`` present, at null: 0, or for an event's keys the
+        end of its window (no event in the log)."""
         Q = dict(P)
         for c in causes:
+            event = CATALOG[c].event
             for k in self.keys(c):
                 if k not in Q:
-                    if k.startswith("t_change@"):
+                    if event is not None and k.startswith(event.prefix):
                         Q[k] = self.bounds[k][1]
                     else:
                         Q[k] = 0.0
@@ -355,35 +264,47 @@ class Selector:
         free.extend(k for k in extra_free if k not in free)
         starts: list[dict[str, float]] = []
         for c in sorted(causes):
-            if c == "wind":
-                continue  # solved linearly
-            starts.extend(self.starts(c, P0))
-        if "wind" in causes:
-            res = self._fit_with_wind(P0, free, starts)
+            if CATALOG[c].solve is None:  # a linear cause is solved, not started
+                starts.extend(self.starts(c, P0))
+        linear = [c for c in sorted(causes) if CATALOG[c].solve is not None]
+        if linear:
+            res = self._fit_with_linear(group, linear, P0, free, starts)
         else:
             res = fitter.fit(P0, free, starts) if free else fitter.evaluate(P0)
         self._cache[key] = res
         return res
 
-    def _fit_with_wind(
-        self, P0: Mapping[str, float], free: Sequence[str], starts: Sequence[Mapping[str, float]]
+    def _solve(self, linear: Sequence[str], P: Mapping[str, float]) -> dict[str, float]:
+        Q = dict(P)
+        for c in linear:
+            solve = CATALOG[c].solve
+            if solve is not None:
+                Q.update(solve(self, Q))
+        return Q
+
+    def _fit_with_linear(
+        self,
+        group: str,
+        linear: Sequence[str],
+        P0: Mapping[str, float],
+        free: Sequence[str],
+        starts: Sequence[Mapping[str, float]],
     ) -> FitResult:
-        """The wind map enters linearly: its coefficients are solved by least squares, the other
-        free parameters fitted in turn (three rounds)."""
-        fitter = self.fitters["acc"]
-        wind = set(self.keys("wind"))
-        others = [k for k in free if k not in wind]
-        P = dict(P0)
-        P.update(self._wind_start(P))
+        """Causes that enter linearly (the wind map, the catalog's ``solve``): their keys are
+        solved by least squares, the other free parameters fitted in turn (three rounds)."""
+        fitter = self.fitters[group]
+        lin = {k for c in linear for k in self.keys(c)}
+        others = [k for k in free if k not in lin]
+        P = self._solve(linear, P0)
         cov_o = np.zeros((0, 0))
         for it in range(3 if others else 1):
             if others:
                 r = fitter.fit(
-                    P, others, [s for s in starts if not (set(s) & wind)] if it == 0 else []
+                    P, others, [s for s in starts if not (set(s) & lin)] if it == 0 else []
                 )
                 P = dict(r.P)
                 cov_o = r.cov
-            P.update(self._wind_start(P))
+            P = self._solve(linear, P)
         k = len(free)
         cov = np.full((k, k), np.inf)
         idx = [free.index(o) for o in others]
@@ -398,30 +319,12 @@ class Selector:
     # -- validation ------------------------------------------------------------------------------
 
     def adapt_events(self, P: Mapping[str, float], tracks: Sequence[Track]) -> dict[str, float]:
-        """Change times of a payload change on logs it was not fitted on (one scan per log with
-        the fitted step held): the event's time is not a property of the vehicle."""
+        """The keys of event causes (a payload change) on logs they were not fitted on (the
+        catalog's ``event.adapt``): an event's time is not a property of the vehicle."""
         Q = dict(P)
-        if Q.get("dm", 0.0) == 0.0:
-            return Q
-        ctx = self.prob.ctx
-        for tr in tracks:
-            key = f"t_change@{tr.index}"
-            if key in Q and tr in self.prob.train:
-                continue
-            if not len(tr.win_start):
-                Q[key] = float(tr.t[-1])
-                continue
-            lo, hi = change_window(tr)
-            best = (math.inf, hi)
-            tw = tr.t[tr.win_start]
-            grid = np.concatenate([tw[tw >= lo], [hi]])
-            for tc in grid[:: max(1, len(grid) // 200)]:
-                Q[key] = float(tc)
-                meas, pred = acc_windows(tr, Q, ctx)
-                sse = float(np.sum((meas[:, 2] - pred[:, 2]) ** 2))
-                if sse < best[0]:
-                    best = (sse, float(tc))
-            Q[key] = best[1]
+        for cause in CATALOG.values():
+            if cause.event is not None:
+                Q = cause.event.adapt(self, Q, tracks)
         return Q
 
     def val_residuals(
@@ -447,14 +350,14 @@ class Selector:
     ) -> BootGain:
         """Fit % gain of ``P1`` over ``P0`` on the validation logs and its bootstrap spread.
 
-        A payload change gets its change time fitted on each validation log (an event, not a
-        vehicle property); to keep the comparison fair both residuals then lose their mean per
-        log, i.e. the step must beat a free offset per log, which has as many parameters.
+        An event (a payload change) gets its time fitted on each validation log (not a vehicle
+        property); to keep the comparison fair both residuals then lose their mean per log,
+        i.e. the step must beat a free offset per log, which has as many parameters.
         """
         chans = self._primary(cause)
         y, e0, p0 = self.val_residuals(P0, chans)
         _, e1, p1 = self.val_residuals(P1, chans)
-        if cause == "payload_change":
+        if CATALOG[cause].event is not None:
             e0 = np.concatenate([p - p.mean() for p in p0])[:, None]
             e1 = np.concatenate([p - p.mean() for p in p1])[:, None]
         return block_bootstrap_gain(
@@ -614,7 +517,8 @@ class Selector:
             cand.ci_detail[k] = (lo, hi)
             if not (lo <= null <= hi):
                 excl = True
-        if cand.cause == "wind":  # many coefficients: their joint test is the likelihood ratio
+        if CATALOG[cand.cause].solve is not None:
+            # a linear map of many coefficients: their joint test is the likelihood ratio
             excl = cand.passed["likelihood_ratio"]
         cand.passed["interval_excludes_null"] = excl
         if not excl:
@@ -639,7 +543,7 @@ class Selector:
         reaches ``practical_gain``, or the fitted parameters change the channel's prediction
         by ``practical_floor`` noise floors (RMS); a cause with timing parameters must in any
         case move one of them by more than the commands' timing resolution."""
-        by_key = {ps.key: ps for ps in CATALOG[cand.cause].params}
+        by_key = {ps.key: ps for ps in CATALOG[cand.cause].all_params}
         res = self.prob.timing_resolution
         devs = [
             abs(cand.fit.P[k] - cand.base.P.get(k, self.prob.nominal.get(k, 0.0)))
@@ -662,10 +566,15 @@ class Selector:
         return ratio >= self.gates.practical_floor
 
     def _ci_keys(self, cause: str) -> tuple[str, ...]:
-        if cause == "payload_change":
-            return ("dm",)
-        extra = set(CATALOG[cause].also_free)
-        return tuple(k for k in self.keys(cause) if k not in extra)
+        """The keys whose interval must exclude the null: not ``also_free``, not an event's."""
+        c = CATALOG[cause]
+        extra = set(c.also_free)
+        prefix = c.event.prefix if c.event is not None else None
+        return tuple(
+            k
+            for k in self.keys(cause)
+            if k not in extra and not (prefix is not None and k.startswith(prefix))
+        )
 
     # -- the selection ---------------------------------------------------------------------------
 
@@ -682,11 +591,10 @@ class Selector:
                 continue
             base_keys = [
                 k
-                for k in BASE_REFIT_KEYS[group]
-                if any(k in self.keys(c) for c in causes if c in PARAMETER_CAUSES)
+                for c in causes
+                if c in PARAMETER_CAUSES and CATALOG[c].refit
+                for k in self.keys(c)
             ]
-            if group == "acc" and prob.ctx.voltage_power and "thrust_voltage" in causes:
-                base_keys = [k for k in base_keys if k != "b_T"] + ["volt_exp"]
             mb = self.fit_set(group, frozenset(), extra_free=base_keys)
             m0 = self.fit_set(group, frozenset())
             base_refit[group] = mb

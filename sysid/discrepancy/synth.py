@@ -38,6 +38,7 @@ from sim_autopilot.physics.vehicle import G, InnerLoopCommand, TruthVehicle
 from sim_autopilot.wind.fields import ConstantWindField, WindField
 
 LOG_DT = 0.02  # [s] log and control period (commands change on the log grid)
+PHYSICS_DT = 0.0025  # [s] the emulator step the flights use (its delay is a whole number of them)
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,7 +176,7 @@ def fly(
     rng: np.random.Generator,
     spec: FlightSpec | None = None,
     wind: WindField | None = None,
-    physics_dt: float = 0.0025,
+    physics_dt: float = PHYSICS_DT,
 ) -> tuple[FlightLog, dict[str, np.ndarray]]:
     """Fly one synthetic flight. Returns the measured log and the ground truth (true states,
     the wind at the vehicle, the payload) for the caller's own checks."""
