@@ -50,11 +50,10 @@ ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = load_vehicle(ROOT / "config" / "vehicle" / "hovergames_sim.toml")
 SIGNATURES = {
     "model attitude rate", "commanded angle", "constant", "thrust acceleration",
-    "battery voltage", "thrust command", "thrust command rate", "altitude", "velocity",
-    "speed times velocity", "time", "position",
+    "thrust command rate", "time", "position",
 }  # fmt: skip
 """The signature variables :meth:`sysid.discrepancy.selection.Selector.signature_samples`
-computes."""
+computes; a cause may bring its own (``signature_of``)."""
 CHANNELS = ("roll", "pitch", "acc_x", "acc_y", "acc_z")
 EFFECTS_ON = EffectsConfig(
     thrust_lag=ThrustLag(True, 0.06),
@@ -89,7 +88,7 @@ def test_every_cause_has_bounds_signature_generator_and_a_writer(name: str) -> N
     assert c.name == name and c.params and c.explains
     for ps in c.all_params:
         assert ps.lower < ps.upper, ps
-    assert c.signature in SIGNATURES
+    assert (c.signature in SIGNATURES) != (c.signature_of is not None), c.signature
     # the bank hides it: at the top of its range the truth (or the flight) differs
     hidden = draw(name, VEHICLE, np.random.default_rng(0))
     assert hidden.effect == name
@@ -129,6 +128,11 @@ def test_every_cause_has_a_replay_bounds_and_starts(name: str) -> None:
     for point in points:
         for k, v in point.items():
             assert sel.bounds[k][0] <= v <= sel.bounds[k][1], (k, v)
+    # its signature variable, at every window (or sample) of its channels
+    es, xs, _ = sel.signature_samples(name, Q, sel.prob.validate)
+    assert es and all(
+        len(e) == len(x) and np.isfinite(x).all() for e, x in zip(es, xs, strict=True)
+    )
     # the replay: moving its keys off the null changes the residuals
     moved = dict(Q)
     for k in keys:

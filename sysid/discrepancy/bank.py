@@ -234,18 +234,22 @@ class Outcome:
     names: tuple[str, ...]
 
 
+_INFINITE_NULL = {
+    ps.name for c in CATALOG.values() for ps in c.all_params if ps.transform in ("inverse", "rsqrt")
+}
+"""Reported parameters whose null is infinite (a rate limit, a natural frequency): their
+deviation is their value."""
+
+
 def deviation(d: Diagnosis, name: str) -> float | None:
     """The top finding's deviation of a reported parameter from its null."""
     f = d.findings[0]
     if name not in f.parameters:
         return None
     v = f.parameters[name]
-    n = f.null.get(name, 0.0)
-    if name == "max_rate" or name.startswith("omega_n"):
+    if name in _INFINITE_NULL:
         return v
-    if name == "mass":
-        return v - n
-    return v - n
+    return v - f.null.get(name, 0.0)
 
 
 def score(case: Case, d: Diagnosis, seconds: float) -> Outcome:

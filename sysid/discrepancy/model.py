@@ -45,6 +45,7 @@ from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.causes.attitude import second_order_of as second_order_of
 from sysid.discrepancy.causes.spec import G as G
 from sysid.discrepancy.causes.spec import hover_command as hover_command
+from sysid.discrepancy.causes.wind import wind_acc as wind_acc
 from sysid.discrepancy.data import FloatArray, Track, thrust_axis, window_mean
 from sysid.discrepancy.timing import steps_of
 
@@ -395,15 +396,8 @@ def thrust_series(tr: Track, P: Params, ctx: Context) -> FloatArray:
     return out
 
 
-def wind_acc(x: FloatArray, y: FloatArray, P: Params, ctx: Context) -> FloatArray | None:
-    """The wind map's acceleration (n, 2) [m/s^2] at positions, or None when it is off."""
-    if "wind_x@0" not in P:
-        return None
-    k = ctx.wind.size
-    cx = np.array([P[f"wind_x@{i}"] for i in range(k)])
-    cy = np.array([P[f"wind_y@{i}"] for i in range(k)])
-    Phi = ctx.wind.features(x, y)
-    return np.column_stack([Phi @ cx, Phi @ cy])
+_ACC_TERMS = tuple(c.acc_term for c in CATALOG.values() if c.acc_term is not None)
+"""The catalog's additive accelerations, in catalog order."""
 
 
 def interval_acc(
@@ -422,15 +416,10 @@ def interval_acc(
     gain = ground_gain(p[:, 2], P["ge_R2"])
     acc = (T * gain)[:, None] * b
     acc[:, 2] -= G
-    kD = P["kD"]
-    if kD != 0.0:
-        acc -= (kD * inv_m)[:, None] * v
-    c = P["quad_c"]
-    if c != 0.0:
-        acc -= (c * inv_m)[:, None] * vv
-    w = wind_acc(p[:, 0], p[:, 1], P, ctx)
-    if w is not None:
-        acc[:, :2] += w
+    for term in _ACC_TERMS:  # the forces of the catalog (drag, quadratic drag, wind)
+        a = term(P, ctx, v, vv, p, inv_m)
+        if a is not None:
+            acc += a
     return acc
 
 

@@ -411,21 +411,13 @@ class Selector:
             for ch in chans:
                 i = ACC_INDEX[ch]
                 sig = c.signature
-                if sig == "thrust acceleration":
+                if c.signature_of is not None:
+                    x = c.signature_of(tr, i, P_sig, ctx)
+                elif sig == "thrust acceleration":
                     x = window_mean(thrust_series(tr, P_sig, ctx), ws, w)
-                elif sig == "battery voltage":
-                    x = window_mean(tr.U, ws, w)
-                elif sig == "thrust command":
-                    x = window_mean(tr.Tc, ws, w)
                 elif sig == "thrust command rate":
                     Td = thrust_per_body_mass(tr.Tc, tr.U, P_sig, ctx)
                     x = window_mean(np.gradient(Td, tr.h), ws, w)
-                elif sig == "altitude":
-                    x = window_mean(tr.p_mid[:, 2], ws, w)
-                elif sig == "velocity":
-                    x = window_mean(tr.v_mid[:, i], ws, w)
-                elif sig == "speed times velocity":
-                    x = window_mean(tr.vv_mid[:, i], ws, w)
                 elif sig == "time":
                     x = tr.t[ws] - tr.t[0]
                 elif sig == "position":

@@ -8,9 +8,32 @@ import dataclasses
 import numpy as np
 
 from sim_autopilot.config import QuadraticDrag
-from sysid.discrepancy.causes.spec import Cause, DataView, Hidden, ParamSpec, from_null
+from sysid.discrepancy.causes.spec import Cause, DataView, Hidden, Params, ParamSpec, from_null
+from sysid.discrepancy.data import FloatArray, Track, window_mean
 
 rep = dataclasses.replace
+
+
+def _linear(
+    P: Params, ctx: object, v: FloatArray, vv: FloatArray, p: FloatArray, inv_m: FloatArray
+) -> FloatArray | None:
+    """``-k_D v / m``."""
+    kD = P["kD"]
+    if kD == 0.0:
+        return None
+    out: FloatArray = -((kD * inv_m)[:, None] * v)
+    return out
+
+
+def _quadratic(
+    P: Params, ctx: object, v: FloatArray, vv: FloatArray, p: FloatArray, inv_m: FloatArray
+) -> FloatArray | None:
+    """``-c |v| v / m``."""
+    c = P["quad_c"]
+    if c == 0.0:
+        return None
+    out: FloatArray = -((c * inv_m)[:, None] * vv)
+    return out
 
 
 def _speed98(data: DataView) -> float:
@@ -36,6 +59,11 @@ def _quadratic_untestable(data: DataView) -> str | None:
     return None
 
 
+def _velocity_signature(tr: Track, i: int, P: Params, ctx: object) -> FloatArray:
+    """The velocity [m/s] along axis ``i`` per window."""
+    return window_mean(tr.v_mid[:, i], tr.win_start, tr.window)
+
+
 LINEAR_DRAG = Cause(
     "linear_drag",
     "parameter",
@@ -46,6 +74,7 @@ LINEAR_DRAG = Cause(
     "acceleration residual proportional to the velocity, opposing it",
     order=7,
     null=lambda v: {"kD": v.body.drag_kD},
+    acc_term=_linear,
     generator=lambda v, rng, sg: Hidden(
         "linear_drag",
         lambda c, s: rep(c, body=rep(c.body, drag_kD=v.body.drag_kD * (1 + sg * s))),
@@ -55,11 +84,18 @@ LINEAR_DRAG = Cause(
         info={"sign": sg},
     ),
     size_channel="acc",
+    signature_of=_velocity_signature,
     starts=from_null,
     separated_by=(("quadratic_drag", "steady legs at several speeds (1 to 5 m/s)"),),
     untestable=_linear_untestable,
     vehicle_file=lambda P, m_b: {"body.drag_kD": P["kD"]},
 )
+
+
+def _speed_velocity_signature(tr: Track, i: int, P: Params, ctx: object) -> FloatArray:
+    """``|v| v`` [m^2/s^2] along axis ``i`` per window."""
+    return window_mean(tr.vv_mid[:, i], tr.win_start, tr.window)
+
 
 QUADRATIC_DRAG = Cause(
     "quadratic_drag",
@@ -71,6 +107,7 @@ QUADRATIC_DRAG = Cause(
     "acceleration residual growing with the square of the speed, opposing the velocity",
     order=9,
     null=lambda v: {"quad_c": 0.0},
+    acc_term=_quadratic,
     generator=lambda v, rng, sg: Hidden(
         "quadratic_drag",
         lambda c, s: rep(c, effects=rep(c.effects, quadratic_drag=QuadraticDrag(True, s))),
@@ -79,6 +116,7 @@ QUADRATIC_DRAG = Cause(
         lambda s: {"coefficient": s},
     ),
     size_channel="acc",
+    signature_of=_speed_velocity_signature,
     emulator=lambda e: {"quad_c": e.quadratic_drag.coefficient} if e.quadratic_drag.enabled else {},
     untestable=_quadratic_untestable,
     starts=lambda view, P: [{"quad_c": f * view.prob.ctx.m_body} for f in (0.003, 0.02, 0.07, 0.2)],

@@ -6,8 +6,13 @@ The hooks, by the stage that calls them:
 
 - replay (:mod:`..model`): ``null`` the cause's model parameters at the simulation as given
   (from the vehicle file), ``emulator`` their values when an emulator file switches the
-  matching effect on, ``context`` the constants that effect fixes (:class:`..model.Context`);
+  matching effect on, ``context`` the constants that effect fixes (:class:`..model.Context`),
+  ``acc_term`` its additive acceleration in the translational replay (a force: drag, wind);
+  the other terms (attitude loop, thrust map, lag, ground effect, mass) are the replay's own
+  structure in :mod:`..model`, which reads their keys;
 - testability (:mod:`..testability`): ``untestable`` why the data cannot test it (or None);
+- selection (:mod:`..selection`): ``signature`` the variable its residual follows (one the
+  selection computes, or its own ``signature_of``);
 - fitting (:mod:`..selection`): ``keys`` the model parameters it frees (default: its
   parameters on the testable axes and ``also_free``), ``bounds`` of keys that are not
   parameters (per log, per basis function), ``fd_step`` their difference steps, ``starts`` the
@@ -50,6 +55,15 @@ replay) or the translational dynamics (acceleration channels, one-step predictio
 RelativeTo = Literal["nominal", "body_mass"]
 SizeChannel = Literal["att", "acc", "acc_xy", "acc_z"]
 Params = Mapping[str, float]
+AccTerm = Callable[
+    [Params, "Context", FloatArray, FloatArray, FloatArray, FloatArray], FloatArray | None
+]
+"""``(P, ctx, v, vv, p, inv_m) -> a``: an additive acceleration (n, 3) [m/s^2, ENU] per interval
+from the velocity ``v`` [m/s], ``|v| v`` [m^2/s^2], the position ``p`` [m] and ``1 / m``
+[1/kg] per interval; None when it is zero (the cause at its null)."""
+SignatureFn = Callable[[Track, int, Params, "Context"], FloatArray]
+"""``(tr, i, P_nominal, ctx) -> x``: a cause's own signature variable at each acceleration
+window of ``tr`` for acceleration axis ``i`` (0 x, 1 y, 2 z), under the nominal parameters."""
 
 
 def hover_command(vehicle: VehicleParams) -> float:
@@ -250,6 +264,10 @@ class Cause:
     """A parameter cause freed in the base refit of the screening (:mod:`..selection`)."""
     emulator: Callable[[EffectsConfig], dict[str, float]] = _no_values
     context: Callable[[Context, EffectsConfig], Context] | None = None
+    acc_term: AccTerm | None = None
+    signature_of: SignatureFn | None = None
+    """Its own signature variable (acceleration causes), when ``signature`` is none of those
+    the selection computes (:meth:`..selection.Selector.signature_samples`)."""
     untestable: Callable[[DataView], str | None] | None = None
     keys: Callable[[FitView], tuple[str, ...]] | None = None
     bounds: Callable[[Problem], dict[str, tuple[float, float]]] | None = None

@@ -15,10 +15,12 @@ from sysid.discrepancy.causes.spec import (
     Cause,
     DataView,
     Hidden,
+    Params,
     ParamSpec,
     from_null,
     hover_command,
 )
+from sysid.discrepancy.data import FloatArray, Track, window_mean
 
 rep = dataclasses.replace
 
@@ -130,6 +132,11 @@ def _voltage_emulator(e: EffectsConfig) -> dict[str, float]:
     return {"volt_exp": vd.exponent} if vd.enabled else {}
 
 
+def _voltage_signature(tr: Track, i: int, P: Params, ctx: object) -> FloatArray:
+    """The battery voltage [V] per window."""
+    return window_mean(tr.U, tr.win_start, tr.window)
+
+
 THRUST_VOLTAGE = Cause(
     "thrust_voltage",
     "parameter",
@@ -149,6 +156,7 @@ THRUST_VOLTAGE = Cause(
         info={"sign": sg},
     ),
     size_channel="acc_z",
+    signature_of=_voltage_signature,
     starts=from_null,
     # the emulator's power-law voltage map (effects.voltage_dependence): (U / U_ref)^exponent
     alt_params=(ParamSpec("volt_exp", "exponent", "-", 0.0, 6.0, fd_step=1e-3),),
@@ -221,6 +229,11 @@ def _curve_hidden(vehicle: VehicleParams, rng: np.random.Generator, sg: float) -
     )
 
 
+def _command_signature(tr: Track, i: int, P: Params, ctx: object) -> FloatArray:
+    """The thrust command [-] per window."""
+    return window_mean(tr.Tc, tr.win_start, tr.window)
+
+
 THRUST_CURVE = Cause(
     "thrust_curve",
     "structural",
@@ -234,6 +247,7 @@ THRUST_CURVE = Cause(
     null=lambda v: {"curvature": 0.0},
     generator=_curve_hidden,
     size_channel="acc_z",
+    signature_of=_command_signature,
     emulator=lambda e: {"curvature": e.thrust_curve.curvature} if e.thrust_curve.enabled else {},
     context=lambda ctx, e: (
         rep(ctx, T_c_ref=e.thrust_curve.T_c_ref) if e.thrust_curve.enabled else ctx
@@ -260,6 +274,11 @@ def _ground_untestable(data: DataView) -> str | None:
     return None
 
 
+def _altitude_signature(tr: Track, i: int, P: Params, ctx: object) -> FloatArray:
+    """The altitude [m] per window."""
+    return window_mean(tr.p_mid[:, 2], tr.win_start, tr.window)
+
+
 GROUND_EFFECT = Cause(
     "ground_effect",
     "structural",
@@ -278,6 +297,7 @@ GROUND_EFFECT = Cause(
         lambda s: {"rotor_radius": s},
     ),
     size_channel="acc_z",
+    signature_of=_altitude_signature,
     emulator=lambda e: (
         {"ge_R2": e.ground_effect.rotor_radius**2} if e.ground_effect.enabled else {}
     ),

@@ -17,10 +17,33 @@ from sysid.discrepancy.causes.spec import Cause, DataView, FitView, Hidden, Para
 from sysid.discrepancy.data import FloatArray, Track, window_mean
 
 if TYPE_CHECKING:
+    from sysid.discrepancy.model import Context
     from sysid.discrepancy.selection import Problem
 
 LIMIT = 50.0
 """Bound of a wind-map coefficient [m/s^2]."""
+
+
+def wind_acc(x: FloatArray, y: FloatArray, P: Params, ctx: Context) -> FloatArray | None:
+    """The wind map's acceleration (n, 2) [m/s^2] at positions, or None when it is off."""
+    if "wind_x@0" not in P:
+        return None
+    k = ctx.wind.size
+    cx = np.array([P[f"wind_x@{i}"] for i in range(k)])
+    cy = np.array([P[f"wind_y@{i}"] for i in range(k)])
+    Phi = ctx.wind.features(x, y)
+    out: FloatArray = np.column_stack([Phi @ cx, Phi @ cy])
+    return out
+
+
+def _term(
+    P: Params, ctx: Context, v: FloatArray, vv: FloatArray, p: FloatArray, inv_m: FloatArray
+) -> FloatArray | None:
+    w = wind_acc(p[:, 0], p[:, 1], P, ctx)
+    if w is None:
+        return None
+    out: FloatArray = np.column_stack([w, np.zeros(len(w))])
+    return out
 
 
 def _keys(view: FitView) -> tuple[str, ...]:
@@ -125,6 +148,7 @@ WIND = Cause(
     "flies: a wind field (hand it over to the GP disturbance map)",
     order=15,
     null=lambda v: {},
+    acc_term=_term,
     generator=_hidden,
     size_channel="acc_xy",
     untestable=_untestable,
