@@ -45,6 +45,8 @@ from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.causes.attitude import second_order_of as second_order_of
 from sysid.discrepancy.causes.spec import G as G
 from sysid.discrepancy.causes.spec import hover_command as hover_command
+from sysid.discrepancy.causes.thrust import ground_gain as ground_gain
+from sysid.discrepancy.causes.thrust import lag_interval_mean as lag_interval_mean
 from sysid.discrepancy.causes.wind import wind_acc as wind_acc
 from sysid.discrepancy.data import FloatArray, Track, thrust_axis, window_mean
 from sysid.discrepancy.timing import steps_of
@@ -336,6 +338,9 @@ def simulate_attitude(tr: Track, P: Params) -> dict[str, FloatArray]:
 
 # -- thrust and translational dynamics -------------------------------------------------------------
 
+_THRUST_SHAPES = tuple(c.thrust_shape for c in CATALOG.values() if c.thrust_shape is not None)
+_THRUST_FILTERS = tuple(c.thrust_filter for c in CATALOG.values() if c.thrust_filter is not None)
+
 
 def thrust_per_body_mass(Tc: FloatArray, U: FloatArray, P: Params, ctx: Context) -> FloatArray:
     """Commanded thrust acceleration ``T_d`` [m/s^2] (per the file's mass), before the lag."""
@@ -343,33 +348,11 @@ def thrust_per_body_mass(Tc: FloatArray, U: FloatArray, P: Params, ctx: Context)
         Td = (Tc - P["T_h"]) / P["a_T"] * np.power(np.maximum(U, 1e-9) / ctx.U_ref, P["volt_exp"])
     else:
         Td = (Tc - P["T_h"] - P["b_T"] * (U - ctx.U_ref)) / P["a_T"]
-    kappa = P["curvature"]
-    if kappa != 0.0:
-        Td = Td * (1.0 + kappa * (Tc - ctx.T_c_ref))
+    for shape in _THRUST_SHAPES:  # the catalog's (the thrust curve)
+        shaped = shape(Td, Tc, P, ctx)
+        if shaped is not None:
+            Td = shaped
     out: FloatArray = np.where(Tc > 0.0, np.maximum(Td, 0.0), 0.0)
-    return out
-
-
-def lag_interval_mean(F: FloatArray, tau: float, h: float) -> FloatArray:
-    """Mean over each interval of a first-order lag of the held input ``F`` (starts settled)."""
-    if tau <= 0.0 or len(F) == 0:
-        return F
-    a = math.exp(-h / tau)
-    L0 = float(F[0])
-    L_next = lfilter([1.0 - a], [1.0, -a], F, zi=[a * L0])[0]  # state at each interval's end
-    L_start = np.concatenate([[L0], L_next[:-1]])
-    out: FloatArray = F + (L_start - F) * (tau * (1.0 - a) / h)
-    return out
-
-
-def ground_gain(z: FloatArray, R2: float) -> FloatArray:
-    """Cheeseman-Bennett gain at rotor height ``z`` [m] for ``R2`` = rotor radius squared [m^2],
-    with ``z`` clamped to ``R / 2`` as the emulator does."""
-    if R2 <= 0.0:
-        return np.ones_like(z)
-    R = math.sqrt(R2)
-    zc = np.maximum(z, 0.5 * R)
-    out: FloatArray = 1.0 / (1.0 - R2 / (16.0 * zc * zc))
     return out
 
 
@@ -391,13 +374,17 @@ def thrust_series(tr: Track, P: Params, ctx: Context) -> FloatArray:
     """Thrust acceleration of the vehicle's actual mass, lagged, per interval [m/s^2] (before
     the ground effect, which depends on the state)."""
     Td = thrust_per_body_mass(tr.Tc, tr.U, P, ctx)
-    Td = lag_interval_mean(Td, P["lag_tau"], tr.h)
+    for filt in _THRUST_FILTERS:  # the catalog's (the thrust lag)
+        filtered = filt(Td, P, tr.h)
+        if filtered is not None:
+            Td = filtered
     out: FloatArray = Td * (ctx.m_body * inverse_mass(tr, P, ctx))
     return out
 
 
 _ACC_TERMS = tuple(c.acc_term for c in CATALOG.values() if c.acc_term is not None)
 """The catalog's additive accelerations, in catalog order."""
+_THRUST_GAINS = tuple(c.thrust_gain for c in CATALOG.values() if c.thrust_gain is not None)
 
 
 def interval_acc(
@@ -413,8 +400,11 @@ def interval_acc(
 ) -> FloatArray:
     """Mean acceleration (n, 3) [m/s^2] of intervals with thrust ``T`` (lagged, mass-scaled),
     thrust axis ``b``, velocity ``v``, ``|v| v``, position ``p`` (all per interval)."""
-    gain = ground_gain(p[:, 2], P["ge_R2"])
-    acc = (T * gain)[:, None] * b
+    for gain_of in _THRUST_GAINS:  # the catalog's (the ground effect)
+        gain = gain_of(p[:, 2], P)
+        if gain is not None:
+            T = T * gain
+    acc = T[:, None] * b
     acc[:, 2] -= G
     for term in _ACC_TERMS:  # the forces of the catalog (drag, quadratic drag, wind)
         a = term(P, ctx, v, vv, p, inv_m)

@@ -7,9 +7,11 @@ The hooks, by the stage that calls them:
 - replay (:mod:`..model`): ``null`` the cause's model parameters at the simulation as given
   (from the vehicle file), ``emulator`` their values when an emulator file switches the
   matching effect on, ``context`` the constants that effect fixes (:class:`..model.Context`),
-  ``acc_term`` its additive acceleration in the translational replay (a force: drag, wind);
-  the other terms (attitude loop, thrust map, lag, ground effect, mass) are the replay's own
-  structure in :mod:`..model`, which reads their keys;
+  ``acc_term`` its additive acceleration in the translational replay (a force: drag, wind),
+  ``thrust_shape``, ``thrust_filter``, ``thrust_gain`` how it changes the thrust (curve, lag,
+  ground effect); the attitude loop (delay, gain, time constant, bias, rate limit, second
+  order), the thrust map (scale, offset, voltage) and the mass are the replay's own structure in
+  :mod:`..model`, which reads their keys;
 - testability (:mod:`..testability`): ``untestable`` why the data cannot test it (or None);
 - selection (:mod:`..selection`): ``signature`` the variable its residual follows (one the
   selection computes, or its own ``signature_of``);
@@ -265,6 +267,14 @@ class Cause:
     emulator: Callable[[EffectsConfig], dict[str, float]] = _no_values
     context: Callable[[Context, EffectsConfig], Context] | None = None
     acc_term: AccTerm | None = None
+    thrust_shape: Callable[[FloatArray, FloatArray, Params, Context], FloatArray | None] | None = (
+        None
+    )
+    """``(T_d, T_c, P, ctx) -> T_d``: reshapes the thrust map's output before the clip at 0."""
+    thrust_filter: Callable[[FloatArray, Params, float], FloatArray | None] | None = None
+    """``(T_d, P, h) -> T_d``: dynamics of the thrust per interval (``h`` [s] the grid step)."""
+    thrust_gain: Callable[[FloatArray, Params], FloatArray | None] | None = None
+    """``(z, P) -> gain``: a state-dependent factor of the thrust at altitude ``z`` [m]."""
     signature_of: SignatureFn | None = None
     """Its own signature variable (acceleration causes), when ``signature`` is none of those
     the selection computes (:meth:`..selection.Selector.signature_samples`)."""

@@ -1,13 +1,17 @@
 """Causes of the thrust: scale, offset and voltage sensitivity of the thrust map (vehicle-file
 values, eq. 1-11); thrust lag, thrust curve and ground effect (emulator effects). The replay is
-:func:`..model.thrust_series` and :func:`..model.interval_acc`."""
+:func:`..model.thrust_series` and :func:`..model.interval_acc`; the thrust curve, the lag
+and the ground effect enter it through their entries' ``thrust_shape``, ``thrust_filter`` and
+``thrust_gain``."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.signal import lfilter
 
 from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig, GroundEffect, ThrustCurve, ThrustLag
@@ -21,6 +25,9 @@ from sysid.discrepancy.causes.spec import (
     hover_command,
 )
 from sysid.discrepancy.data import FloatArray, Track, window_mean
+
+if TYPE_CHECKING:
+    from sysid.discrepancy.model import Context
 
 rep = dataclasses.replace
 
@@ -173,6 +180,23 @@ THRUST_VOLTAGE = Cause(
 # -- thrust lag -----------------------------------------------------------------------------------
 
 
+def lag_interval_mean(F: FloatArray, tau: float, h: float) -> FloatArray:
+    """Mean over each interval of a first-order lag of the held input ``F`` (starts settled)."""
+    if tau <= 0.0 or len(F) == 0:
+        return F
+    a = math.exp(-h / tau)
+    L0 = float(F[0])
+    L_next = lfilter([1.0 - a], [1.0, -a], F, zi=[a * L0])[0]  # state at each interval's end
+    L_start = np.concatenate([[L0], L_next[:-1]])
+    out: FloatArray = F + (L_start - F) * (tau * (1.0 - a) / h)
+    return out
+
+
+def _lag(Td: FloatArray, P: Params, h: float) -> FloatArray | None:
+    tau = P["lag_tau"]
+    return lag_interval_mean(Td, tau, h) if tau > 0.0 else None
+
+
 def _lag_untestable(data: DataView) -> str | None:
     dtc = np.concatenate([np.diff(tr.Tc)[tr.interval_ok[1:]] for tr in data.train])
     if len(dtc) == 0 or float(np.std(dtc)) < 2e-4:
@@ -191,6 +215,7 @@ THRUST_LAG = Cause(
     "arrives late)",
     order=8,
     null=lambda v: {"lag_tau": 0.0},
+    thrust_filter=_lag,
     generator=lambda v, rng, sg: Hidden(
         "thrust_lag",
         lambda c, s: rep(c, effects=rep(c.effects, thrust_lag=ThrustLag(True, s))),
@@ -206,6 +231,15 @@ THRUST_LAG = Cause(
 )
 
 # -- thrust curve ---------------------------------------------------------------------------------
+
+
+def _curve(Td: FloatArray, Tc: FloatArray, P: Params, ctx: Context) -> FloatArray | None:
+    """``T_d (1 + curvature (T_c - T_c_ref))``."""
+    kappa = P["curvature"]
+    if kappa == 0.0:
+        return None
+    out: FloatArray = Td * (1.0 + kappa * (Tc - ctx.T_c_ref))
+    return out
 
 
 def _curve_untestable(data: DataView) -> str | None:
@@ -245,6 +279,7 @@ THRUST_CURVE = Cause(
     "(nonlinear thrust curve)",
     order=13,
     null=lambda v: {"curvature": 0.0},
+    thrust_shape=_curve,
     generator=_curve_hidden,
     size_channel="acc_z",
     signature_of=_command_signature,
@@ -261,6 +296,22 @@ THRUST_CURVE = Cause(
 )
 
 # -- ground effect --------------------------------------------------------------------------------
+
+
+def ground_gain(z: FloatArray, R2: float) -> FloatArray:
+    """Cheeseman-Bennett gain at rotor height ``z`` [m] for ``R2`` = rotor radius squared [m^2],
+    with ``z`` clamped to ``R / 2`` as the emulator does."""
+    if R2 <= 0.0:
+        return np.ones_like(z)
+    R = math.sqrt(R2)
+    zc = np.maximum(z, 0.5 * R)
+    out: FloatArray = 1.0 / (1.0 - R2 / (16.0 * zc * zc))
+    return out
+
+
+def _ground(z: FloatArray, P: Params) -> FloatArray | None:
+    R2 = P["ge_R2"]
+    return ground_gain(z, R2) if R2 > 0.0 else None
 
 
 def _ground_untestable(data: DataView) -> str | None:
@@ -289,6 +340,7 @@ GROUND_EFFECT = Cause(
     "upward vertical acceleration residual near the ground only (z of a few rotor radii)",
     order=10,
     null=lambda v: {"ge_R2": 0.0},
+    thrust_gain=_ground,
     generator=lambda v, rng, sg: Hidden(
         "ground_effect",
         lambda c, s: rep(c, effects=rep(c.effects, ground_effect=GroundEffect(True, s))),
