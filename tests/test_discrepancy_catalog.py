@@ -17,6 +17,8 @@ import dataclasses
 import functools
 import math
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -25,24 +27,24 @@ import pytest
 from companion.config import load_vehicle
 from companion.model.quadrotor import continuous_function, param_vector
 from sim_autopilot.config import (
-    AttitudeBias,
-    AttitudeResponse,
     EffectsConfig,
-    GroundEffect,
-    QuadraticDrag,
-    RateLimit,
-    ThrustCurve,
-    ThrustLag,
-    VoltageDependence,
 )
 from sim_autopilot.physics.effects import enabled_effects
 from sim_autopilot.physics.vehicle import InnerLoopCommand, TruthVehicle, thrust_command_for
 from sim_autopilot.wind.fields import ConstantWindField
 from sysid.discrepancy.bank import draw
-from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, PARAMETER_CAUSES, Gates, fd_step
+from sysid.discrepancy.catalog import (
+    CATALOG,
+    CAUSE_NAMES,
+    PARAMETER_CAUSES,
+    Gates,
+    fd_step,
+    file_updates,
+)
 from sysid.discrepancy.data import LogInput, prepare
+from sysid.discrepancy.diagnose import parameter_updates
 from sysid.discrepancy.fitting import Evaluator
-from sysid.discrepancy.model import hover_command, make_context, nominal_params
+from sysid.discrepancy.model import make_context, nominal_params
 from sysid.discrepancy.selection import Problem, Selector
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
 
@@ -55,17 +57,11 @@ SIGNATURES = {
 """The signature variables :meth:`sysid.discrepancy.selection.Selector.signature_samples`
 computes; a cause may bring its own (``signature_of``)."""
 CHANNELS = ("roll", "pitch", "acc_x", "acc_y", "acc_z")
-EFFECTS_ON = EffectsConfig(
-    thrust_lag=ThrustLag(True, 0.06),
-    quadratic_drag=QuadraticDrag(True, 0.08),
-    ground_effect=GroundEffect(True, 0.15),
-    attitude_bias=AttitudeBias(True, 0.04, -0.03),
-    rate_limit=RateLimit(True, 1.5),
-    thrust_curve=ThrustCurve(True, 0.8, hover_command(VEHICLE) + 0.01),
-    voltage_dependence=VoltageDependence(True, 2.0),
-    attitude_response=AttitudeResponse(True, 14.0, 0.45),
-)
-"""Every emulator effect on, at values away from the defaults."""
+ALL_ON = EffectsConfig(
+    **{f: dataclasses.replace(getattr(EffectsConfig(), f), enabled=True)
+       for f in EffectsConfig.__dataclass_fields__}
+)  # fmt: skip
+"""Every emulator effect on, at its default values (none of them null)."""
 
 
 @functools.cache
@@ -146,11 +142,9 @@ def test_every_cause_has_a_replay_bounds_and_starts(name: str) -> None:
 def test_every_emulator_effect_is_read_and_written_by_a_cause() -> None:
     """An emulator file's effect enters the replay (the ``emulator`` hooks) and a finding of it
     is written back (the ``emulator_table`` hooks): the round trip gives the effect's values."""
-    on = {f: dataclasses.replace(getattr(EffectsConfig(), f), enabled=True)
-          for f in EffectsConfig.__dataclass_fields__}  # fmt: skip
-    assert set(enabled_effects(EffectsConfig(**on))) == set(EffectsConfig.__dataclass_fields__)
-    P = nominal_params(VEHICLE, EFFECTS_ON)
-    ctx = make_context(VEHICLE, EFFECTS_ON, [])
+    assert set(enabled_effects(ALL_ON)) == set(EffectsConfig.__dataclass_fields__)
+    P = nominal_params(VEHICLE, ALL_ON)
+    ctx = make_context(VEHICLE, ALL_ON, [])
     tables: dict[str, dict[str, float]] = {}
     for c in CATALOG.values():
         if c.emulator_table is not None:
@@ -159,13 +153,13 @@ def test_every_emulator_effect_is_read_and_written_by_a_cause() -> None:
             tables[entry[0]] = entry[1]
     assert set(tables) == set(EffectsConfig.__dataclass_fields__)
     for name, table in tables.items():
-        cfg = getattr(EFFECTS_ON, name)
+        cfg = getattr(ALL_ON, name)
         for key, value in table.items():
             assert value == pytest.approx(getattr(cfg, key), rel=1e-9), (name, key)
     # and each effect alone moves the replay's parameters off the nominal
     P_nom = nominal_params(VEHICLE)
     for name in EffectsConfig.__dataclass_fields__:
-        alone = EffectsConfig(**{name: getattr(EFFECTS_ON, name)})
+        alone = EffectsConfig(**{name: getattr(ALL_ON, name)})
         assert nominal_params(VEHICLE, alone) != P_nom, name
 
 
@@ -194,3 +188,21 @@ def test_the_truth_without_effects_is_the_companion_nominal_model() -> None:
     assert np.allclose(s.p_enu, x[0:3], atol=2e-3), (s.p_enu, x[0:3])
     assert np.allclose(s.v_enu, x[3:6], atol=2e-3), (s.v_enu, x[3:6])
     assert math.isclose(s.roll, x[6], abs_tol=1e-9) and math.isclose(s.pitch, x[7], abs_tol=1e-9)
+
+
+@pytest.mark.parametrize("power", [False, True])
+def test_the_writers_give_the_file_updates_of_diagnose(power: bool) -> None:
+    """The catalog's writers (``catalog.file_updates``) list what ``diagnose.parameter_updates``
+    lists for findings of every cause (the same updates, in catalog order)."""
+    ctx = dataclasses.replace(make_context(VEHICLE, None, []), voltage_power=power)
+    P0 = nominal_params(VEHICLE)
+    P1 = {k: v * 1.1 + 0.01 for k, v in P0.items()}
+    P1.update(inv_rate=0.5, c2_roll=0.004, c2_pitch=0.005, ge_R2=0.02)
+    findings = [SimpleNamespace(effect=name) for name in CAUSE_NAMES]
+
+    def rows(updates: list[dict[str, Any]]) -> set[tuple[Any, ...]]:
+        return {(u["file"], u["key"], u["effect"], round(u["old"], 9), round(u["new"], 9))
+                for u in updates}  # fmt: skip
+
+    want = rows(parameter_updates(findings, P0, P1, ctx))  # type: ignore[arg-type]
+    assert rows(file_updates(set(CAUSE_NAMES), P0, P1, ctx)) == want

@@ -49,10 +49,16 @@ them (they would test the thresholds against themselves).
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from sysid.discrepancy.causes import discover
 from sysid.discrepancy.causes.spec import Cause, Group, Kind, ParamSpec, Transform
+
+if TYPE_CHECKING:
+    from sysid.discrepancy.model import Context
 
 __all__ = [
     "CATALOG",
@@ -68,6 +74,7 @@ __all__ = [
     "ParamSpec",
     "Transform",
     "fd_step",
+    "file_updates",
 ]
 
 
@@ -117,6 +124,55 @@ def fd_step(key: str, value: float, m_body: float, h: float) -> float:
             if step is not None:
                 return step
     raise KeyError(f"no cause owns the model parameter {key!r}")
+
+
+def _changed(old: float, new: float) -> bool:
+    return not math.isclose(old, new, rel_tol=1e-12, abs_tol=1e-15)
+
+
+def file_updates(
+    found: Collection[str], P0: Mapping[str, float], P1: Mapping[str, float], ctx: Context
+) -> list[dict[str, Any]]:
+    """What findings change in the vehicle file and the emulator file (report.json's
+    ``parameter_updates``), from the entries' writers: the ``vehicle_file`` values of the found
+    causes (in both files; ``a_T`` rescaled by the mass ratio, as :func:`.extend.base_values`)
+    and the fields of their ``emulator_table``, ``old`` under ``P0`` (the simulation as given;
+    ``emulator_off`` where its table cannot be made) and ``new`` under ``P1``, where they
+    differ. Each update names the ``effect`` that set it."""
+    m_b = ctx.m_body
+    out: list[dict[str, Any]] = []
+
+    def add(file: str, key: str, old: float, new: float, effect: str) -> None:
+        out.append({"file": file, "key": key, "old": old, "new": new, "effect": effect})
+
+    old_v: dict[str, float] = {}
+    for c in CATALOG.values():
+        if c.vehicle_file is not None:
+            old_v.update(c.vehicle_file(P0, m_b))
+    new_v = dict(old_v)
+    owner: dict[str, str] = {}
+    for name, c in CATALOG.items():
+        if c.vehicle_file is not None and name in found:
+            vals = c.vehicle_file(P1, m_b)
+            new_v.update(vals)
+            owner.update(dict.fromkeys(vals, name))
+    new_v["thrust.a_T"] = new_v["thrust.a_T"] * new_v["body.mass"] / m_b
+    for key, effect in owner.items():
+        if _changed(old_v[key], new_v[key]):
+            add("vehicle", key, old_v[key], new_v[key], effect)
+            add("emulator", key, old_v[key], new_v[key], effect)
+    for name, c in CATALOG.items():
+        if c.emulator_table is None or name not in found:
+            continue
+        new = c.emulator_table(P1, ctx)
+        if new is None:
+            continue
+        old = c.emulator_table(P0, ctx)
+        old_fields = old[1] if old is not None else c.emulator_off
+        for k, v in new[1].items():
+            if _changed(old_fields[k], v):
+                add("emulator", f"effects.{new[0]}.{k}", old_fields[k], v, name)
+    return out
 
 
 @dataclass(frozen=True, slots=True)

@@ -255,6 +255,7 @@ RATE_LIMIT = Cause(
         {"inv_rate": 1.0 / v} for v in (0.3, 0.5, 0.8, 1.2, 2.0, 3.0, 5.0, 8.0)
     ],
     emulator_table=_rate_table,
+    emulator_off={"max_rate": math.inf},
 )
 
 # -- second-order response ------------------------------------------------------------------------
@@ -300,7 +301,9 @@ def _response_starts(view: FitView, P: Params) -> list[dict[str, float]]:
     return out
 
 
-def _response_table(P: Params, ctx: object) -> tuple[str, dict[str, float]]:
+def _response_table(P: Params, ctx: object) -> tuple[str, dict[str, float]] | None:
+    if not any(P.get(f"c2_{ax}", 0.0) > 0.0 for ax in AXES):
+        return None  # first order: the effect is off
     wn, zeta = second_order_of(P)
     return "attitude_response", {"natural_frequency": wn, "damping": zeta}
 
@@ -322,6 +325,7 @@ ATTITUDE_RESPONSE = Cause(
     emulator=_response_emulator,
     starts=_response_starts,
     emulator_table=_response_table,
+    emulator_off={"natural_frequency": math.inf, "damping": 0.0},
 )
 
 CAUSES = (

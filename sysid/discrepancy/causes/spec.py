@@ -290,6 +290,9 @@ class Cause:
     vehicle_file: Callable[[Params, float], dict[str, float]] | None = None
     emulator_table: Callable[[Params, Context], tuple[str, dict[str, float]] | None] | None = None
     note: Callable[[Mapping[str, float]], list[str]] | None = None
+    emulator_off: Mapping[str, float] = field(default_factory=dict)
+    """The fields of its emulator table when the effect is off and the table cannot be made
+    from the null (a rate limit: ``max_rate`` infinite)."""
 
     def separating_flight(self, rival: str) -> str | None:
         """The flight that tells this cause from ``rival``, if known (the catalog adds the
