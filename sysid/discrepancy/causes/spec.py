@@ -21,9 +21,10 @@ The hooks, by the stage that calls them:
   points its fit starts from, ``solve`` a linear least-squares solution of its keys (the fit
   alternates it with the other free parameters), ``event`` an event of a flight rather than a
   property of the vehicle (its time is refitted on every log);
-- writing (:mod:`..extend`): ``vehicle_file`` the vehicle-file values it sets,
-  ``emulator_table`` the emulator ``[effects.*]`` table it switches on, ``note`` the comment
-  lines of a finding no file can hold;
+- writing (:mod:`..extend`, :func:`..catalog.file_updates`): ``vehicle_file`` the
+  vehicle-file values it sets, ``emulator_table`` the emulator ``[effects.*]`` table it
+  switches on (``emulator_off`` its fields when the effect is off), ``note`` the comment lines
+  of a finding no file can hold;
 - the bench (:mod:`..bank`): ``generator`` the shape of a hidden effect, ``size_channel`` the
   channel of its effect size.
 """
@@ -103,11 +104,6 @@ class ParamSpec:
     timing: bool = False
     fd_step: float = 1e-3
     fd_relative: bool = False
-
-    @property
-    def relative(self) -> bool:
-        """Whether the bounds are multiples of a reference value."""
-        return self.relative_to is not None
 
     def bounds(self, nominal: Params, m_body: float) -> tuple[float, float]:
         """The bounds of the model parameter [its unit]."""
