@@ -23,8 +23,9 @@ measured commands and voltage instead of the emulator's own battery:
 - position: ``horizon`` steps ahead from the measured position and velocity with the simulated
   attitude (a short-horizon prediction; closed-loop data diverge in a free run).
 
-Parameter keys (:data:`BASE_KEYS`, plus ``t_change@<track>`` and ``wind_x@<k>``,
-``wind_y@<k>``) are documented in :mod:`.catalog`.
+Parameter keys (those of :func:`nominal_params`, plus ``t_change@<track>`` and ``wind_x@<k>``,
+``wind_y@<k>``) belong to the catalog's causes (:mod:`.catalog`, :mod:`.causes`), which give
+their null values, their values in an emulator file and the constants they fix.
 """
 
 from __future__ import annotations
@@ -40,37 +41,18 @@ from scipy.signal import lfilter, lfiltic
 
 from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig
+from sysid.discrepancy.catalog import CATALOG
+from sysid.discrepancy.causes.attitude import second_order_of as second_order_of
+from sysid.discrepancy.causes.spec import G as G
+from sysid.discrepancy.causes.spec import hover_command as hover_command
+from sysid.discrepancy.causes.thrust import ground_gain as ground_gain
+from sysid.discrepancy.causes.thrust import lag_interval_mean as lag_interval_mean
+from sysid.discrepancy.causes.wind import wind_acc as wind_acc
 from sysid.discrepancy.data import FloatArray, Track, thrust_axis, window_mean
 from sysid.discrepancy.timing import steps_of
 
-G = 9.81
-"""Gravity [m/s^2], as the emulator and the thesis."""
-
 Params = Mapping[str, float]
 
-BASE_KEYS: tuple[str, ...] = (
-    "delay",
-    "k_roll",
-    "k_pitch",
-    "tau_roll",
-    "tau_pitch",
-    "bias_roll",
-    "bias_pitch",
-    "inv_rate",
-    "a_T",
-    "b_T",
-    "T_h",
-    "volt_exp",
-    "curvature",
-    "lag_tau",
-    "ge_R2",
-    "payload",
-    "kD",
-    "quad_c",
-    "dm",
-    "c2_roll",
-    "c2_pitch",
-)
 AXES: tuple[str, ...] = ("roll", "pitch")
 C2_FIRST_ORDER = 1e-6
 """``c = 1 / omega_n^2`` [s^2] below which the attitude loop is replayed as first order
@@ -133,87 +115,36 @@ class Context:
 def nominal_params(
     vehicle: VehicleParams, effects: EffectsConfig | None = None
 ) -> dict[str, float]:
-    """The simulation as given: the vehicle file, plus the effects an emulator file switches on."""
-    a, th, b = vehicle.attitude, vehicle.thrust, vehicle.body
-    P = {
-        "delay": a.delay,
-        "k_roll": a.k_roll,
-        "k_pitch": a.k_pitch,
-        "tau_roll": a.tau_roll,
-        "tau_pitch": a.tau_pitch,
-        "bias_roll": 0.0,
-        "bias_pitch": 0.0,
-        "inv_rate": 0.0,
-        "a_T": th.a_T,
-        "b_T": th.b_T,
-        "T_h": th.T_h,
-        "volt_exp": 0.0,
-        "curvature": 0.0,
-        "lag_tau": 0.0,
-        "ge_R2": 0.0,
-        "payload": 0.0,
-        "kD": b.drag_kD,
-        "quad_c": 0.0,
-        "dm": 0.0,
-        "c2_roll": 0.0,
-        "c2_pitch": 0.0,
-    }
+    """The simulation as given: every cause's null values from the vehicle file, plus the
+    values of the effects an emulator file switches on (the catalog's ``null`` and
+    ``emulator`` hooks)."""
+    P: dict[str, float] = {}
+    for cause in CATALOG.values():
+        P.update(cause.null(vehicle))
     if effects is not None:
-        if effects.thrust_lag.enabled:
-            P["lag_tau"] = effects.thrust_lag.tau
-        if effects.quadratic_drag.enabled:
-            P["quad_c"] = effects.quadratic_drag.coefficient
-        if effects.ground_effect.enabled:
-            P["ge_R2"] = effects.ground_effect.rotor_radius**2
-        if effects.attitude_bias.enabled:
-            P["bias_roll"] = effects.attitude_bias.roll
-            P["bias_pitch"] = effects.attitude_bias.pitch
-        if effects.rate_limit.enabled:
-            P["inv_rate"] = 1.0 / effects.rate_limit.max_rate
-        if effects.thrust_curve.enabled:
-            P["curvature"] = effects.thrust_curve.curvature
-        if effects.voltage_dependence.enabled:
-            P["volt_exp"] = effects.voltage_dependence.exponent
-        ar = effects.attitude_response
-        if ar.enabled:
-            for ax in AXES:
-                P[f"c2_{ax}"] = 1.0 / ar.natural_frequency**2
-                P[f"tau_{ax}"] = 2.0 * ar.damping / ar.natural_frequency
+        for cause in CATALOG.values():
+            P.update(cause.emulator(effects))
     return P
-
-
-def second_order_of(P: Mapping[str, float]) -> tuple[float, float]:
-    """(natural frequency [rad/s], damping) of a fitted second-order attitude loop, the mean of
-    the axes fitted (the emulator's effect has one for both axes)."""
-    axes = [ax for ax in ("roll", "pitch") if P.get(f"c2_{ax}", 0.0) > 0.0]
-    wn = [1.0 / math.sqrt(P[f"c2_{ax}"]) for ax in axes]
-    zeta = [P[f"tau_{ax}"] * w / 2.0 for ax, w in zip(axes, wn, strict=True)]
-    # within the emulator's ranges (sim_autopilot.config.AttitudeResponse)
-    return float(np.clip(np.mean(wn), 2.0, 200.0)), float(np.clip(np.mean(zeta), 0.1, 3.0))
-
-
-def hover_command(vehicle: VehicleParams) -> float:
-    """The nominal hover command ``a_T g + T_h`` at ``U = U_ref``."""
-    return vehicle.thrust.a_T * G + vehicle.thrust.T_h
 
 
 def make_context(
     vehicle: VehicleParams, effects: EffectsConfig | None, tracks: list[Track]
 ) -> Context:
-    """The context of a diagnosis: constants from the files, the wind basis from the tracks."""
-    T_c_ref = hover_command(vehicle)
-    power = False
-    if effects is not None:
-        if effects.thrust_curve.enabled:
-            T_c_ref = effects.thrust_curve.T_c_ref
-        power = effects.voltage_dependence.enabled
-    return Context(
+    """The context of a diagnosis: constants from the files (and the constants the effects an
+    emulator file switches on fix: the catalog's ``context`` hooks), the wind basis from the
+    tracks."""
+    ctx = Context(
         m_body=vehicle.body.mass,
         U_ref=vehicle.thrust.U_ref,
-        T_c_ref=T_c_ref,
-        voltage_power=power,
+        T_c_ref=hover_command(vehicle),
+        voltage_power=False,
         wind=wind_basis_for(tracks),
     )
+    if effects is not None:
+        for cause in CATALOG.values():
+            if cause.context is not None:
+                ctx = cause.context(ctx, effects)
+    return ctx
 
 
 # -- attitude -------------------------------------------------------------------------------------
@@ -407,6 +338,9 @@ def simulate_attitude(tr: Track, P: Params) -> dict[str, FloatArray]:
 
 # -- thrust and translational dynamics -------------------------------------------------------------
 
+_THRUST_SHAPES = tuple(c.thrust_shape for c in CATALOG.values() if c.thrust_shape is not None)
+_THRUST_FILTERS = tuple(c.thrust_filter for c in CATALOG.values() if c.thrust_filter is not None)
+
 
 def thrust_per_body_mass(Tc: FloatArray, U: FloatArray, P: Params, ctx: Context) -> FloatArray:
     """Commanded thrust acceleration ``T_d`` [m/s^2] (per the file's mass), before the lag."""
@@ -414,33 +348,11 @@ def thrust_per_body_mass(Tc: FloatArray, U: FloatArray, P: Params, ctx: Context)
         Td = (Tc - P["T_h"]) / P["a_T"] * np.power(np.maximum(U, 1e-9) / ctx.U_ref, P["volt_exp"])
     else:
         Td = (Tc - P["T_h"] - P["b_T"] * (U - ctx.U_ref)) / P["a_T"]
-    kappa = P["curvature"]
-    if kappa != 0.0:
-        Td = Td * (1.0 + kappa * (Tc - ctx.T_c_ref))
+    for shape in _THRUST_SHAPES:  # the catalog's (the thrust curve)
+        shaped = shape(Td, Tc, P, ctx)
+        if shaped is not None:
+            Td = shaped
     out: FloatArray = np.where(Tc > 0.0, np.maximum(Td, 0.0), 0.0)
-    return out
-
-
-def lag_interval_mean(F: FloatArray, tau: float, h: float) -> FloatArray:
-    """Mean over each interval of a first-order lag of the held input ``F`` (starts settled)."""
-    if tau <= 0.0 or len(F) == 0:
-        return F
-    a = math.exp(-h / tau)
-    L0 = float(F[0])
-    L_next = lfilter([1.0 - a], [1.0, -a], F, zi=[a * L0])[0]  # state at each interval's end
-    L_start = np.concatenate([[L0], L_next[:-1]])
-    out: FloatArray = F + (L_start - F) * (tau * (1.0 - a) / h)
-    return out
-
-
-def ground_gain(z: FloatArray, R2: float) -> FloatArray:
-    """Cheeseman-Bennett gain at rotor height ``z`` [m] for ``R2`` = rotor radius squared [m^2],
-    with ``z`` clamped to ``R / 2`` as the emulator does."""
-    if R2 <= 0.0:
-        return np.ones_like(z)
-    R = math.sqrt(R2)
-    zc = np.maximum(z, 0.5 * R)
-    out: FloatArray = 1.0 / (1.0 - R2 / (16.0 * zc * zc))
     return out
 
 
@@ -462,20 +374,17 @@ def thrust_series(tr: Track, P: Params, ctx: Context) -> FloatArray:
     """Thrust acceleration of the vehicle's actual mass, lagged, per interval [m/s^2] (before
     the ground effect, which depends on the state)."""
     Td = thrust_per_body_mass(tr.Tc, tr.U, P, ctx)
-    Td = lag_interval_mean(Td, P["lag_tau"], tr.h)
+    for filt in _THRUST_FILTERS:  # the catalog's (the thrust lag)
+        filtered = filt(Td, P, tr.h)
+        if filtered is not None:
+            Td = filtered
     out: FloatArray = Td * (ctx.m_body * inverse_mass(tr, P, ctx))
     return out
 
 
-def wind_acc(x: FloatArray, y: FloatArray, P: Params, ctx: Context) -> FloatArray | None:
-    """The wind map's acceleration (n, 2) [m/s^2] at positions, or None when it is off."""
-    if "wind_x@0" not in P:
-        return None
-    k = ctx.wind.size
-    cx = np.array([P[f"wind_x@{i}"] for i in range(k)])
-    cy = np.array([P[f"wind_y@{i}"] for i in range(k)])
-    Phi = ctx.wind.features(x, y)
-    return np.column_stack([Phi @ cx, Phi @ cy])
+_ACC_TERMS = tuple(c.acc_term for c in CATALOG.values() if c.acc_term is not None)
+"""The catalog's additive accelerations, in catalog order."""
+_THRUST_GAINS = tuple(c.thrust_gain for c in CATALOG.values() if c.thrust_gain is not None)
 
 
 def interval_acc(
@@ -491,18 +400,16 @@ def interval_acc(
 ) -> FloatArray:
     """Mean acceleration (n, 3) [m/s^2] of intervals with thrust ``T`` (lagged, mass-scaled),
     thrust axis ``b``, velocity ``v``, ``|v| v``, position ``p`` (all per interval)."""
-    gain = ground_gain(p[:, 2], P["ge_R2"])
-    acc = (T * gain)[:, None] * b
+    for gain_of in _THRUST_GAINS:  # the catalog's (the ground effect)
+        gain = gain_of(p[:, 2], P)
+        if gain is not None:
+            T = T * gain
+    acc = T[:, None] * b
     acc[:, 2] -= G
-    kD = P["kD"]
-    if kD != 0.0:
-        acc -= (kD * inv_m)[:, None] * v
-    c = P["quad_c"]
-    if c != 0.0:
-        acc -= (c * inv_m)[:, None] * vv
-    w = wind_acc(p[:, 0], p[:, 1], P, ctx)
-    if w is not None:
-        acc[:, :2] += w
+    for term in _ACC_TERMS:  # the forces of the catalog (drag, quadratic drag, wind)
+        a = term(P, ctx, v, vv, p, inv_m)
+        if a is not None:
+            acc += a
     return acc
 
 
