@@ -160,8 +160,12 @@ def test_a_logger_jitters_drops_and_repeats_rows_and_the_log_comes_back_on_its_g
     cmd = log.column("roll_cmd")
     gaps = np.diff(np.flatnonzero(np.diff(cmd) != 0.0))
     assert np.mean(np.isin(gaps, [2, 3])) > 0.95  # a 20 Hz clock held on the 50 Hz grid
-    out = degrade(log, np.random.default_rng(2), LoggerTiming(0.001, 0.05, 0.05))
+    out, stamps = degrade(log, np.random.default_rng(2), LoggerTiming(0.001, 0.05, 0.05))
     assert out.dt == pytest.approx(H) and abs(len(out) - len(log)) <= 2  # ends jitter too
+    # the rows' own change stamps time the 20 Hz clock that the grid alone does not
+    cmds = {c: out.column(c) for c in ("roll_cmd", "pitch_cmd", "thrust_cmd")}
+    ch = change_samples(cmds, len(out))
+    assert infer_timing(out.t, ch, H, stamps).kind == "lattice"
     held = set(np.round(out.column("roll_cmd"), 12).tolist())
     assert held <= set(np.round(cmd, 12).tolist())  # commands held, never interpolated
     with pytest.raises(ValueError, match="jitter"):

@@ -131,9 +131,10 @@ def _flights(
                 phase = PHYSICS_DT * int(rng.integers(0, round(CONTROL_PERIOD / PHYSICS_DT)))
                 spec = dataclasses.replace(spec, control_period=CONTROL_PERIOD, control_phase=phase)
             log, tru = fly(truth, vehicle, rng, spec, wind, PHYSICS_DT)
-            if source == "logged" and noise:
-                log = degrade(log, rng)
-            logs.setdefault(part, []).append(LogInput(f"{part}{k}_soc{soc:g}", log))
+            stamps = None
+            if source == "logged" and noise:  # read as a CSV: its rows' stamps are known
+                log, stamps = degrade(log, rng)
+            logs.setdefault(part, []).append(LogInput(f"{part}{k}_soc{soc:g}", log, stamps=stamps))
             truths.setdefault(part, []).append(tru)
     return logs, truths
 

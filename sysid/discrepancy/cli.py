@@ -104,7 +104,7 @@ def load_inputs(args: Sequence[str], map_path: Path | None, dt: float) -> list[L
             if window is not None:
                 log.info("%s: replaying the OFFBOARD span %.2f..%.2f s", path, *window)
         name = path.name if window is None else f"{path.name}@{window[0]:g}:{window[1]:g}"
-        out.append(LogInput(name, loaded.log, loaded.report.defaulted, window))
+        out.append(LogInput(name, loaded.log, loaded.report.defaulted, window, loaded.stamps))
     return out
 
 

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from companion.telemetry.flightlog import FlightLog
 from sysid.discrepancy.timing import CommandTiming, TimingMode, command_timing, interval_mean
 from sysid.errors import SysidError
+from sysid.logs.stamps import CommandStamps
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -55,13 +56,16 @@ class LogInput:
 
     ``name`` a label (the file name); ``log`` on a uniform grid; ``defaulted`` the columns the
     loader filled with a constant because the source lacks them (their data cannot be used);
-    ``window`` an optional time window ``(t0, t1)`` [s] of the log to use.
+    ``window`` an optional time window ``(t0, t1)`` [s] of the log to use; ``stamps`` the
+    command changes of the log's own rows before resampling, when the reader knows them
+    (:mod:`sysid.logs.stamps`: they time the commands better than the grid).
     """
 
     name: str
     log: FlightLog
     defaulted: tuple[str, ...] = ()
     window: tuple[float, float] | None = None
+    stamps: CommandStamps | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,7 +314,7 @@ def prepare(inp: LogInput, index: int, opts: PrepOptions | None = None) -> Track
     else:
         acc_meas = np.zeros((n - 1, 3))
         acc_source = None
-    timing = command_timing(t, cols, float(h), opts.timing)
+    timing = command_timing(t, cols, float(h), opts.timing, inp.stamps)
     Tc = interval_mean(t, cols["thrust_cmd"], timing.lead)
     U = cols["voltage"][1:].copy()
     interval_ok = np.zeros(n - 1, dtype=bool)

@@ -18,6 +18,7 @@ import numpy as np
 
 from companion.telemetry.flightlog import FlightLog
 from sysid.logs import read_log
+from sysid.logs.stamps import CommandStamps, command_stamps
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,8 +41,9 @@ class LoggerTiming:
 
 def degrade(
     log: FlightLog, rng: np.random.Generator, timing: LoggerTiming | None = None
-) -> FlightLog:
-    """``log`` as a real logger would have written it, read back onto its grid."""
+) -> tuple[FlightLog, CommandStamps]:
+    """``log`` as a real logger would have written it, read back onto its grid, and the
+    command changes of the logger's rows (what a reader of that file knows)."""
     timing = timing or LoggerTiming()
     d = log.to_dict()
     t = np.asarray(d["t"], dtype=np.float64)
@@ -61,4 +63,5 @@ def degrade(
         table = np.column_stack([rows[k] for k in names])
         np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
         out = read_log(path, dt=None).log
-    return out.resample(dt, t_start=float(np.ceil(out.t[0] / dt) * dt), t_end=float(out.t[-1]))
+    grid = out.resample(dt, t_start=float(np.ceil(out.t[0] / dt) * dt), t_end=float(out.t[-1]))
+    return grid, command_stamps(out)

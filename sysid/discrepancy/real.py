@@ -53,7 +53,7 @@ PREP = PrepOptions(thrust_min=0.05, z_min=0.03, margin_s=0.5, min_segment_s=2.0)
 def _load(path: Path, map_name: str, window: tuple[float, float] | None = None) -> LogInput:
     loaded = read_log(path, MAPS / f"{map_name}.toml", 0.02)
     name = path.stem if window is None else f"{path.stem}@{window[0]:g}:{window[1]:g}"
-    return LogInput(name, loaded.log, loaded.report.defaulted, window)
+    return LogInput(name, loaded.log, loaded.report.defaulted, window, loaded.stamps)
 
 
 def _thrust(logs: Sequence[FlightLog]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -113,13 +113,15 @@ def change_samples(cols: dict[str, FloatArray], n: int) -> NDArray[np.bool_]:
     return out
 
 
-def _phase_window(lo: FloatArray, hi: FloatArray, T: float) -> tuple[float, float, float]:
+def _phase_window(lo: FloatArray, w: FloatArray, T: float) -> tuple[float, float, float]:
     """(consistency, phase, width) of the lattice of period ``T`` best explaining changes that
-    began in ``(lo, hi]``: every change needs a tick there, i.e. a phase in ``(lo, hi] mod T``.
-    Phase at the middle of the deepest overlap, its width [s]."""
-    w = hi - lo
-    if float(np.min(w)) >= T:
+    began in ``(lo, lo + w]``: every change needs a tick there, i.e. a phase in that interval
+    mod ``T``; an interval of ``T`` or more holds a tick whatever the phase. Phase at the
+    middle of the deepest overlap, its width [s]."""
+    wide = w >= T
+    if wide.all():
         return 1.0, 0.0, 0.0
+    lo, w = lo[~wide], w[~wide]
     a = np.mod(lo, T)  # each interval (a, a + w] on the circle of length T
     ev_t = np.concatenate([a, a + w, a + T, a + w + T])
     ev_d = np.concatenate([np.ones_like(a), -np.ones_like(a), np.ones_like(a), -np.ones_like(a)])
@@ -127,14 +129,15 @@ def _phase_window(lo: FloatArray, hi: FloatArray, T: float) -> tuple[float, floa
     cover = np.cumsum(ev_d[order])
     times = ev_t[order]
     best = int(np.max(cover))
+    n = len(lo) + int(wide.sum())
     k = np.flatnonzero(cover == best)
     k = k[k + 1 < len(times)]
     if not len(k):
-        return best / len(lo), 0.0, float(np.median(w))
+        return (best + int(wide.sum())) / n, 0.0, float(np.median(w))
     widths = times[k + 1] - times[k]
     j = int(k[int(np.argmax(widths))])
     phase = float(np.mod(0.5 * (times[j] + times[j + 1]), T))
-    return best / len(lo), phase, float(widths.max())
+    return (best + int(wide.sum())) / n, phase, float(widths.max())
 
 
 def infer_timing(
@@ -147,9 +150,10 @@ def infer_timing(
     unresolved = CommandTiming("unresolved", h, np.zeros(n), h, 1.0)
     eps = JITTER * h
     if stamps is not None and len(stamps):
-        lo, hi = stamps.before - eps, stamps.after + eps
-    else:
-        lo, hi = t[changed] - h, t[changed]
+        lo, w = stamps.before - eps, stamps.after - stamps.before + 2.0 * eps
+    else:  # the grid's intervals, of one step exactly (ties at the grid instants stay exact)
+        lo, w = t[changed] - h, np.full(int(changed.sum()), h)
+    hi = lo + w
     if len(hi) < MIN_CHANGES:
         return unresolved
     span = float(t[-1] - t[0])
@@ -169,13 +173,13 @@ def infer_timing(
     cands = sorted(
         {g / k for g in (f0, 2.0 * f_nyq - f0) for k in (1, 2, 3, 4) if g / k > 2.0 / span}
     )
-    width = max(float(np.median(hi - lo)), (1.0 + 2.0 * JITTER) * h)
+    width = max(float(np.median(w)), (1.0 + 2.0 * JITTER) * h)
     best: tuple[float, float, float, float] | None = None
     for fc in cands:  # the lower lattice first
         if width > 0.5 / fc:
             break  # a lattice this dense explains any changes by chance: not informative
         fine = np.linspace(fc - 0.5 / span, fc + 0.5 / span, 201)
-        cand = [(*_phase_window(lo, hi, 1.0 / ff), 1.0 / ff) for ff in fine]
+        cand = [(*_phase_window(lo, w, 1.0 / ff), 1.0 / ff) for ff in fine]
         cons, phase, pw, T = max(cand, key=lambda c: (c[0], c[2]))
         if cons >= CONSISTENT:
             best = (cons, phase, pw, T)
@@ -190,7 +194,7 @@ def infer_timing(
     j = np.clip(np.searchsorted(hi, tg + eps, side="right") - 1, 0, len(hi) - 1)
     tick = phase + np.floor((hi[j] + eps - phase) / T + 1e-9) * T
     lead_c = tg - tick
-    on = (tick > lo[j]) & (lead_c >= -eps) & (lead_c < 2.0 * h + eps)
+    on = (tick > lo[j] - eps) & (lead_c >= -eps) & (lead_c < 2.0 * h + eps)
     lead_c[on] -= float(np.mean(lead_c[on]))
     lead_c[~on] = 0.0
     lead = np.zeros(n)

@@ -26,6 +26,7 @@ from companion.telemetry.flightlog import FlightLog, FlightLogError
 from sysid.logs.csv_map import ColumnMap, apply_map, csv_header, identity_map, load_map
 from sysid.logs.mcap import McapSource, read_mcap
 from sysid.logs.repair import RepairPolicy, RepairReport, repair_table
+from sysid.logs.stamps import CommandStamps, command_stamps
 from sysid.logs.ulog import read_ulog
 
 logger = logging.getLogger(__name__)
@@ -35,10 +36,12 @@ SUFFIXES = (".mcap", ".ulg", ".csv")
 
 @dataclass(frozen=True, slots=True)
 class LoadedLog:
-    """A flight log and the report of what was read and repaired to make it."""
+    """A flight log, the report of what was read and repaired to make it, and the command
+    changes of the file's own rows when they were resampled onto the grid (:mod:`.stamps`)."""
 
     log: FlightLog
     report: RepairReport
+    stamps: CommandStamps | None = None
 
 
 def read_log(
@@ -64,6 +67,7 @@ def read_log(
     if map is not None and suffix != ".csv":
         raise FlightLogError(f"{p}: a column map applies to CSV files only, not {suffix}")
     policy = policy or RepairPolicy()
+    stamps: CommandStamps | None = None
     if suffix == ".mcap":
         log, report = read_mcap(p, dt, policy, mcap_source)
     elif suffix == ".ulg":
@@ -79,13 +83,14 @@ def read_log(
         clean, report = repair_table(raw, policy, warn=False)
         log = clean.flight_log()
         if dt is not None:
+            stamps = command_stamps(log)
             log = log.resample(dt)
         report = dataclasses.replace(report, rows_out=len(log))
     if report.repaired:
         logger.warning("repaired: %s", report.summary())
     if report.defaulted:
         logger.info("%s: columns absent from the source: %s", p, report.defaulted)
-    return LoadedLog(log=log, report=report)
+    return LoadedLog(log=log, report=report, stamps=stamps)
 
 
 def load_log(
