@@ -17,7 +17,6 @@ import dataclasses
 import functools
 import math
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
@@ -42,7 +41,6 @@ from sysid.discrepancy.catalog import (
     file_updates,
 )
 from sysid.discrepancy.data import LogInput, prepare
-from sysid.discrepancy.diagnose import parameter_updates
 from sysid.discrepancy.fitting import Evaluator
 from sysid.discrepancy.model import make_context, nominal_params
 from sysid.discrepancy.selection import Problem, Selector
@@ -190,19 +188,27 @@ def test_the_truth_without_effects_is_the_companion_nominal_model() -> None:
     assert math.isclose(s.roll, x[6], abs_tol=1e-9) and math.isclose(s.pitch, x[7], abs_tol=1e-9)
 
 
-@pytest.mark.parametrize("power", [False, True])
-def test_the_writers_give_the_file_updates_of_diagnose(power: bool) -> None:
-    """The catalog's writers (``catalog.file_updates``) list what ``diagnose.parameter_updates``
-    lists for findings of every cause (the same updates, in catalog order)."""
-    ctx = dataclasses.replace(make_context(VEHICLE, None, []), voltage_power=power)
+def test_the_writers_give_the_file_updates_of_the_found_causes() -> None:
+    """``catalog.file_updates`` (report.json's ``parameter_updates``) with known answers: a
+    parameter cause changes its key in both files, a structural one its emulator table, a mass
+    both the mass and a_T (thrust per command at the new mass); causes not found change nothing."""
+    ctx = make_context(VEHICLE, None, [])
     P0 = nominal_params(VEHICLE)
-    P1 = {k: v * 1.1 + 0.01 for k, v in P0.items()}
-    P1.update(inv_rate=0.5, c2_roll=0.004, c2_pitch=0.005, ge_R2=0.02)
-    findings = [SimpleNamespace(effect=name) for name in CAUSE_NAMES]
+    P1 = {**P0, "delay": P0["delay"] + 0.02, "lag_tau": 0.06, "payload": 0.3, "kD": 0.5}
 
-    def rows(updates: list[dict[str, Any]]) -> set[tuple[Any, ...]]:
+    def rows(found: set[str]) -> set[tuple[Any, ...]]:
         return {(u["file"], u["key"], u["effect"], round(u["old"], 9), round(u["new"], 9))
-                for u in updates}  # fmt: skip
+                for u in file_updates(found, P0, P1, ctx)}  # fmt: skip
 
-    want = rows(parameter_updates(findings, P0, P1, ctx))  # type: ignore[arg-type]
-    assert rows(file_updates(set(CAUSE_NAMES), P0, P1, ctx)) == want
+    d0, d1 = round(P0["delay"], 9), round(P1["delay"], 9)
+    assert rows({"delay"}) == {("vehicle", "attitude.delay", "delay", d0, d1),
+                               ("emulator", "attitude.delay", "delay", d0, d1)}  # fmt: skip
+    assert rows({"thrust_lag"}) == {("emulator", "effects.thrust_lag.tau", "thrust_lag", 0.0, 0.06)}
+    m0 = ctx.m_body
+    a1 = round(P0["a_T"] * (m0 + 0.3) / m0, 9)
+    assert rows({"mass"}) == {
+        (f, k, "mass", round(old, 9), new)
+        for f in ("vehicle", "emulator")
+        for k, old, new in (("body.mass", m0, round(m0 + 0.3, 9)), ("thrust.a_T", P0["a_T"], a1))
+    }
+    assert rows(set()) == set()  # kD moved in P1, but linear_drag was not found

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -22,7 +22,7 @@ from scipy.optimize import minimize_scalar
 
 from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig, EmulatorConfig
-from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, GATES, Gates
+from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, GATES, Gates, file_updates
 from sysid.discrepancy.checks import ChannelCheck, check_channel, extension_hint, resolvable
 from sysid.discrepancy.data import (
     FloatArray,
@@ -47,7 +47,6 @@ from sysid.discrepancy.model import (
     make_context,
     nominal_params,
     predict_acc,
-    second_order_of,
     simulate_attitude,
     wind_acc,
 )
@@ -365,7 +364,7 @@ class _Run:
         fit = self._fit_table(ctx, P0, P_ext, (*chans, *pos), selector)
         regimes = self._regimes(ctx, P0, P_ext, chans, selector)
         corr = self._correlation(ctx, P0, P_ext, chans, selector)
-        updates = parameter_updates(findings, P0, P_ext, ctx)
+        updates = file_updates({f.effect for f in findings}, P0, P_ext, ctx)
         return Diagnosis(
             verdict=verdict,
             findings=findings,
@@ -683,98 +682,6 @@ def _regime_samples(
     if not es:
         return np.zeros(0), {k: np.zeros(0) for k in reg}
     return np.concatenate(es), {k: np.concatenate(v) for k, v in reg.items()}
-
-
-def _same(v: float) -> float:
-    return v
-
-
-def _inverse(v: float) -> float:
-    return 1.0 / v if v > 0 else math.inf
-
-
-def parameter_updates(
-    findings: Sequence[Finding], P0: Mapping[str, float], P1: Mapping[str, float], ctx: Context
-) -> list[dict[str, Any]]:
-    """What the findings change in the vehicle file and the emulator file."""
-    out: list[dict[str, Any]] = []
-    found = {f.effect for f in findings}
-
-    def add(file: str, key: str, old: float, new: float, effect: str) -> None:
-        out.append({"file": file, "key": key, "old": old, "new": new, "effect": effect})
-
-    vkeys = {
-        "delay": [("attitude.delay", "delay")],
-        "attitude_gain": [("attitude.k_roll", "k_roll"), ("attitude.k_pitch", "k_pitch")],
-        "attitude_time_constant": [
-            ("attitude.tau_roll", "tau_roll"),
-            ("attitude.tau_pitch", "tau_pitch"),
-        ],
-        "thrust_offset": [("thrust.T_h", "T_h")],
-        "thrust_voltage": [("thrust.b_T", "b_T")],
-        "linear_drag": [("body.drag_kD", "kD")],
-    }
-    for eff, pairs in vkeys.items():
-        if eff in found:
-            for key, k in pairs:
-                if not math.isclose(P0[k], P1[k], rel_tol=1e-12, abs_tol=1e-15):
-                    add("vehicle", key, P0[k], P1[k], eff)
-                    add("emulator", key, P0[k], P1[k], eff)
-    if "thrust_voltage" in found and ctx.voltage_power:
-        add(
-            "emulator",
-            "effects.voltage_dependence.exponent",
-            P0["volt_exp"],
-            P1["volt_exp"],
-            "thrust_voltage",
-        )
-    if "thrust_scale" in found or "mass" in found:
-        m_b = ctx.m_body
-        m_new = m_b + P1["payload"]
-        a_new = P1["a_T"] * m_new / m_b
-        eff = "mass" if "mass" in found else "thrust_scale"
-        add("vehicle", "thrust.a_T", P0["a_T"], a_new, eff)
-        add("emulator", "thrust.a_T", P0["a_T"], a_new, eff)
-        if "mass" in found:
-            add("vehicle", "body.mass", m_b, m_new, "mass")
-            add("emulator", "body.mass", m_b, m_new, "mass")
-    emu: dict[str, tuple[str, str, Callable[[float], float]]] = {
-        "thrust_lag": ("effects.thrust_lag.tau", "lag_tau", _same),
-        "quadratic_drag": ("effects.quadratic_drag.coefficient", "quad_c", _same),
-        "ground_effect": ("effects.ground_effect.rotor_radius", "ge_R2", math.sqrt),
-        "rate_limit": ("effects.rate_limit.max_rate", "inv_rate", _inverse),
-        "thrust_curve": ("effects.thrust_curve.curvature", "curvature", _same),
-    }
-    for eff, (key, k, f) in emu.items():
-        if eff in found:
-            add(
-                "emulator",
-                key,
-                f(P0[k]) if P0[k] > 0 or eff != "rate_limit" else math.inf,
-                f(P1[k]),
-                eff,
-            )
-    if "attitude_response" in found:
-        wn, zeta = second_order_of(P1)
-        add("emulator", "effects.attitude_response.natural_frequency", math.inf, wn,
-            "attitude_response")  # fmt: skip
-        add("emulator", "effects.attitude_response.damping", 0.0, zeta, "attitude_response")
-    if "attitude_bias" in found:
-        add(
-            "emulator",
-            "effects.attitude_bias.roll",
-            P0["bias_roll"],
-            P1["bias_roll"],
-            "attitude_bias",
-        )
-        add(
-            "emulator",
-            "effects.attitude_bias.pitch",
-            P0["bias_pitch"],
-            P1["bias_pitch"],
-            "attitude_bias",
-        )
-    return out
 
 
 def diagnose(
