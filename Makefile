@@ -25,7 +25,8 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy
-	$(BIN)/pytest -q
+	# two workers on the two cores; the PX4 tests share one worker (xdist_group "px4")
+	$(BIN)/pytest -q -n 2 --dist loadgroup
 
 # The suite with a CPU hog on every core and SIGINT ignored (not in every CI run; must pass).
 stress: $(STAMP)

@@ -14,6 +14,7 @@ from tests.paths import ROOT
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.timeout(1500)  # the subprocess has 1200 s; a busy machine slows the demo
 def test_demo_writes_the_whole_report(tmp_path: Path) -> None:
     out = tmp_path / "results"
     proc = subprocess.run(
