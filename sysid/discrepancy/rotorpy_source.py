@@ -1,7 +1,8 @@
 """The bank on a second physics engine: hidden effects in RotorPy flights, the confusion matrix.
 
     python -m sysid.discrepancy.rotorpy_source --seeds N [--first S] [--k 1.0] [--jobs 2]
-                                               [--duration 45] [--no-clean] [--json FILE]
+                                               [--duration 45] [--id-duration 45]
+                                               [--effects NAME...] [--no-clean] [--json FILE]
 
 The truth is RotorPy's ``Multirotor`` (:mod:`.rotorpy_flight`: RotorPy's Hummingbird behind
 our command abstraction, 20 Hz controller at a random phase, real-log timing through
@@ -195,11 +196,13 @@ HOVER_MASSES = (0.0, 0.1, 0.2)  # [kg] added in the hover-with-weights flights
 HOVER_S = 30.0  # [s] each
 
 
-def hover_logs(truth: RotorpyTruth, prior: VehicleParams) -> list[LogInput]:
-    """Hover-with-weights flights (the thesis' thrust protocol): a position hold with each of
-    :data:`HOVER_MASSES` on board, logged with a ``mass_added`` column."""
+def hover_logs(
+    truth: RotorpyTruth, prior: VehicleParams, seconds: float = HOVER_S
+) -> list[LogInput]:
+    """Hover-with-weights flights (the thesis' thrust protocol) of ``seconds`` [s]: a position
+    hold with each of :data:`HOVER_MASSES` on board, logged with a ``mass_added`` column."""
     still = FlightSpec(
-        duration=HOVER_S, box=0.0, z_range=(1.2, 1.2), low_z=(1.2, 1.2), attitude_step=0.0,
+        duration=seconds, box=0.0, z_range=(1.2, 1.2), low_z=(1.2, 1.2), attitude_step=0.0,
         thrust_step=0.0, control_period=CONTROL_PERIOD,
     )  # fmt: skip
     out = []
@@ -224,7 +227,7 @@ def identify_vehicle(
     prior = prior_vehicle(truth, mass)
     notes.append(f"prior: hover trim a_T {prior.thrust.a_T:.5f}, mass {mass} kg (weighed)")
     logs, _ = flights(truth, prior, ID_SEED, duration=duration, which=("train", "validate"))
-    hover = hover_logs(truth, prior)
+    hover = hover_logs(truth, prior, min(HOVER_S, max(duration, 20.0)))
     with tempfile.TemporaryDirectory() as tmp:
         tr = _write_csv([*logs["train"], *hover], Path(tmp))
         va = _write_csv(logs["validate"], Path(tmp))
@@ -244,25 +247,26 @@ def identify_vehicle(
     return vehicle, notes
 
 
-def _cache_file() -> Path:
+def _cache_file(duration: float) -> Path:
     key = hashlib.sha256(
-        repr((sorted(nominal_params().items()), SOURCE_VERSION)).encode()
+        repr((sorted(nominal_params().items()), duration, SOURCE_VERSION)).encode()
     ).hexdigest()[:16]
     root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "windnav"
     return root / f"rotorpy_vehicle_{key}.json"
 
 
-def identified_vehicle() -> VehicleParams:
-    """The vehicle file identified on the nominal RotorPy vehicle (:func:`identify_vehicle`),
-    cached on disk (``$XDG_CACHE_HOME/windnav``, keyed by RotorPy's parameters)."""
-    path = _cache_file()
+def identified_vehicle(duration: float = 45.0) -> VehicleParams:
+    """The vehicle file identified on the nominal RotorPy vehicle from flights of ``duration``
+    [s] (:func:`identify_vehicle`), cached on disk (``$XDG_CACHE_HOME/windnav``, keyed by
+    RotorPy's parameters and the duration)."""
+    path = _cache_file(duration)
     if path.exists():
         d = json.loads(path.read_text())
         return VehicleParams(
             AttitudeParams(**d["attitude"]), ThrustParams(**d["thrust"]), BodyParams(**d["body"])
         )
     truth = nominal_truth()
-    vehicle, notes = identify_vehicle(truth, float(truth.body["mass"]))
+    vehicle, notes = identify_vehicle(truth, float(truth.body["mass"]), duration)
     for n in notes:
         logger.info("%s", n)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -490,6 +494,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--k", type=float, default=1.0, help="effect size in noise standard deviations")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--duration", type=float, default=45.0, help="flight duration [s]")
+    p.add_argument(
+        "--id-duration", type=float, default=45.0, help="identification flights' duration [s]"
+    )
     p.add_argument("--effects", nargs="+", default=None, choices=EFFECTS)
     p.add_argument("--no-clean", action="store_true", help="skip the clean controls")
     p.add_argument("--json", type=Path, default=None, help="write the outcomes here")
@@ -498,7 +505,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in ("sysid.discrepancy.diagnose", "sysid.discrepancy.selection", "sysid.identify"):
         logging.getLogger(name).setLevel(logging.WARNING)
     t0 = time.perf_counter()
-    vehicle = identified_vehicle()
+    vehicle = identified_vehicle(args.id_duration)
     print(f"# vehicle file (identified from clean RotorPy flights): {vehicle}", flush=True)
     todo = [
         (e, s, vehicle, args.k, args.duration)
