@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 pytest.importorskip("rotorpy", reason="rotorpy is not installed (pip install -e '.[sysid]')")
 
@@ -31,8 +32,12 @@ from sysid.discrepancy.synth import FlightSpec
 @pytest.mark.parametrize(
     "angles", [(0.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.0, -0.4, 0.0), (0.2, 0.1, 1.0), (-0.5, 0.3, -2)]
 )
-def test_zxy_round_trip(angles: tuple[float, float, float]) -> None:
-    assert np.allclose(euler_zxy(quat_zxy(*angles)), angles, atol=1e-12)
+def test_zxy_round_trip_and_scipy(angles: tuple[float, float, float]) -> None:
+    roll, pitch, yaw = angles
+    q = quat_zxy(*angles)
+    ref = Rotation.from_euler("ZXY", [yaw, roll, pitch]).as_quat()
+    assert np.allclose(q, ref, atol=1e-12) or np.allclose(q, -ref, atol=1e-12)
+    assert np.allclose(euler_zxy(q), angles, atol=1e-12)
 
 
 def test_hover_trim_is_the_linear_thrust_maps_hover_and_holds() -> None:

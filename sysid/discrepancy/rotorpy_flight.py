@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from companion.config import VehicleParams
 from companion.telemetry.flightlog import FlightLog
@@ -92,14 +91,27 @@ def nominal_truth() -> RotorpyTruth:
 
 
 def euler_zxy(q_xyzw: np.ndarray) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) [rad] of a scalar-last quaternion, ``R = Rz(yaw) Rx(roll) Ry(pitch)``."""
-    yaw, roll, pitch = Rotation.from_quat(q_xyzw).as_euler("ZXY")
-    return float(roll), float(pitch), float(yaw)
+    """(roll, pitch, yaw) [rad] of a unit scalar-last quaternion, ``R = Rz(yaw) Rx(roll)
+    Ry(pitch)`` (closed form: scipy's ``Rotation`` costs 60 us a call, once per step here)."""
+    x, y, z, w = (float(c) for c in q_xyzw)
+    r21 = 2.0 * (y * z + x * w)
+    roll = math.asin(max(-1.0, min(1.0, r21)))
+    pitch = math.atan2(-2.0 * (x * z - y * w), 1.0 - 2.0 * (x * x + y * y))
+    yaw = math.atan2(-2.0 * (x * y - z * w), 1.0 - 2.0 * (x * x + z * z))
+    return roll, pitch, yaw
 
 
 def quat_zxy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Scalar-last quaternion of ``R = Rz(yaw) Rx(roll) Ry(pitch)`` [rad]."""
-    return np.asarray(Rotation.from_euler("ZXY", [yaw, roll, pitch]).as_quat(), dtype=float)
+    cz, sz = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    cx, sx = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cy, sy = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    # (cz + sz k)(cx + sx i)(cy + sy j)
+    w = cz * cx * cy - sz * sx * sy
+    x = cz * sx * cy - sz * cx * sy
+    y = cz * cx * sy + sz * sx * cy
+    z = sz * cx * cy + cz * sx * sy
+    return np.array([x, y, z, w])
 
 
 class Bridge:
