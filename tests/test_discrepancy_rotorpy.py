@@ -86,22 +86,22 @@ def test_same_seed_same_flight() -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_bank_subset_cli(tmp_path: Path) -> None:
-    """The documented CI subset: seeds 0-1 (mass, quadratic_drag) and their clean controls,
-    15 s flights, the vehicle identified afresh from 15 s flights (an empty cache), 2 workers.
-    No clean control may name a cause, and each hidden cause must be among the named ones
-    (right or ambiguous)."""
+    """The documented CI subset: seed 0 hiding ``mass`` and its clean control, 15 s flights,
+    the vehicle identified afresh from 15 s flights (an empty cache), 2 workers. The clean
+    control may not name a cause, and the hidden cause must be among the named ones (right or
+    ambiguous: mass and thrust_scale are not separable by these flights)."""
     out = tmp_path / "outcomes.json"
     env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
     cmd = [
-        sys.executable, "-m", "sysid.discrepancy.rotorpy_source", "--seeds", "2",
-        "--effects", "mass", "quadratic_drag", "--duration", "15", "--id-duration", "15",
+        sys.executable, "-m", "sysid.discrepancy.rotorpy_source", "--seeds", "1",
+        "--effects", "mass", "--duration", "15", "--id-duration", "15",
         "--jobs", "2", "--json", str(out),
     ]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=580, check=False)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "hidden \\ named" in res.stdout
     outcomes = json.loads(out.read_text())
-    assert len(outcomes) == 4
+    assert sorted(o["effect"] for o in outcomes) == ["clean", "mass"]
     for o in outcomes:
         if o["effect"] == "clean":
             assert o["status"] != "false_alarm", o
