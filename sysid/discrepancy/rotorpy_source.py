@@ -145,9 +145,10 @@ def flights(
                 _spec(duration, rng), payload_events=payload(k - 1, duration)
             )
             log, tru = fly(truth, vehicle, rng, spec, noise=noise)
-            if noise:
-                log = degrade(log, rng)
-            logs.setdefault(part, []).append(LogInput(f"rotorpy_{part}{k}", log))
+            stamps = None
+            if noise:  # read as a CSV: its rows' stamps are known
+                log, stamps = degrade(log, rng)
+            logs.setdefault(part, []).append(LogInput(f"rotorpy_{part}{k}", log, stamps=stamps))
             truths.setdefault(part, []).append(tru)
     return logs, truths
 
@@ -209,7 +210,7 @@ def hover_logs(
     for i, m in enumerate(HOVER_MASSES):
         rng = np.random.default_rng([ID_SEED, 100 + i])
         log, _ = fly(truth, prior, rng, dataclasses.replace(still, payload_events=((-1.0, m),)))
-        log = degrade(log, rng)
+        log, _ = degrade(log, rng)  # identification reads the grid only
         cols = log.to_dict() | {"mass_added": np.full(len(log), m)}
         out.append(LogInput(f"rotorpy_hover{i}", FlightLog(cols)))
     return out
