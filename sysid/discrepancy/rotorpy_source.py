@@ -70,8 +70,8 @@ import numpy as np
 
 from companion.config import AttitudeParams, BodyParams, ThrustParams, VehicleParams, load_vehicle
 from companion.telemetry.flightlog import FlightLog
-from sim_autopilot.wind.fields import Fan, rasterise_fans
 from sysid.discrepancy.bank import CHANNEL_OF, Case, Outcome, confusion, effect_size, score
+from sysid.discrepancy.causes.wind import draw_fan, fan_field
 from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.extend import vehicle_params_of
@@ -379,15 +379,10 @@ def draw(effect: str, vehicle: VehicleParams, rng: np.random.Generator) -> Hidde
             lambda s: {"omega_n_roll": math.sqrt(kp), "omega_n_pitch": math.sqrt(kp)},
         )
     if effect == "wind":
-        ang = rng.uniform(0.0, 2.0 * math.pi)
-        dist = rng.uniform(4.5, 6.0)
-        fx, fy = dist * math.cos(ang), dist * math.sin(ang)
-        direction = ang + math.pi + rng.uniform(-0.4, 0.4)
-        spread = math.radians(rng.uniform(10.0, 25.0))
-        decay = rng.uniform(6.0, 14.0)
+        fan = draw_fan(rng)
 
         def blow(t: RotorpyTruth, s: float) -> RotorpyTruth:
-            field = rasterise_fans([Fan(fx, fy, direction, s, spread, decay, 1.5)])
+            field = fan_field(fan, s)
             return dataclasses.replace(t, wind=field.acc)  # its values as velocities [m/s]
 
         return Hidden(
@@ -395,7 +390,7 @@ def draw(effect: str, vehicle: VehicleParams, rng: np.random.Generator) -> Hidde
             blow,
             (0.01, 20.0),
             lambda s: {"rms_acc": math.nan},  # from the flights (make_case)
-            info={"fan": (fx, fy, direction, spread, decay)},
+            info={"fan": fan},
         )
     raise ValueError(f"effect {effect!r}: RotorPy cannot hide it; allowed {list(EFFECTS)}")
 

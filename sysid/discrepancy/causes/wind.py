@@ -102,16 +102,30 @@ def _untestable(data: DataView) -> str | None:
     return None
 
 
-def _hidden(vehicle: VehicleParams, rng: np.random.Generator, sg: float) -> Hidden:
+def draw_fan(rng: np.random.Generator) -> tuple[float, float, float, float, float]:
+    """A bank fan's shape: its position ``fx, fy`` [m] 4.5-6 m from the field's centre, the
+    direction it blows [rad] (towards the centre, +-0.4 rad), its spread [rad] and decay
+    length [m]; the strength is the hidden magnitude."""
     ang = rng.uniform(0.0, 2.0 * math.pi)
     dist = rng.uniform(4.5, 6.0)
     fx, fy = dist * math.cos(ang), dist * math.sin(ang)
     direction = ang + math.pi + rng.uniform(-0.4, 0.4)
     spread = math.radians(rng.uniform(10.0, 25.0))
     decay = rng.uniform(6.0, 14.0)
+    return fx, fy, direction, spread, decay
+
+
+def fan_field(fan: tuple[float, float, float, float, float], strength: float) -> WindField:
+    """The wind field of a fan of :func:`draw_fan` at ``strength`` [m/s]."""
+    fx, fy, direction, spread, decay = fan
+    return rasterise_fans([Fan(fx, fy, direction, strength, spread, decay, 1.5)])
+
+
+def _hidden(vehicle: VehicleParams, rng: np.random.Generator, sg: float) -> Hidden:
+    fan = draw_fan(rng)
 
     def field_(s: float) -> WindField:
-        return rasterise_fans([Fan(fx, fy, direction, s, spread, decay, 1.5)])
+        return fan_field(fan, s)
 
     def along_path(truths: Sequence[Mapping[str, FloatArray]]) -> dict[str, float]:
         w = np.concatenate([np.hypot(t["wind_x"], t["wind_y"]) for t in truths])
@@ -124,7 +138,7 @@ def _hidden(vehicle: VehicleParams, rng: np.random.Generator, sg: float) -> Hidd
         True,
         lambda s: {"rms_acc": s},  # replaced by the RMS along the flights
         wind=field_,
-        info={"fan": (fx, fy, direction, spread, decay)},
+        info={"fan": fan},
         expected_from_truth=along_path,
     )
 
