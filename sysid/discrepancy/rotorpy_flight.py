@@ -40,7 +40,7 @@ import numpy as np
 
 from companion.config import VehicleParams
 from companion.telemetry.flightlog import FlightLog
-from sysid.discrepancy.synth import LOG_DT, FlightSpec, _Reference, _Steps
+from sysid.discrepancy.synth import LOG_DT, FlightSpec, HoldController
 
 PHYSICS_DT = 0.005  # [s] RK4 step (200 Hz; divides the 50 Hz log and the 20 Hz control)
 U_REF = 14.5  # [V] the constant voltage written to the logs (RotorPy has no battery)
@@ -202,19 +202,12 @@ def fly(
     r_ref, r_sens, r_exc = rng.spawn(3)
     start = np.array([spec.center[0], spec.center[1], 1.2])
     br = Bridge(truth, (float(start[0]), float(start[1]), float(start[2])))
-    ref = _Reference(spec, r_ref, start)
-    ex_roll = _Steps(r_exc, spec.attitude_step, spec.dwell)
-    ex_pitch = _Steps(r_exc, spec.attitude_step, spec.dwell)
-    ex_thrust = _Steps(r_exc, spec.thrust_step, spec.dwell)
-    na, th = vehicle.attitude, vehicle.thrust
-    kd_m = vehicle.body.drag_kD / vehicle.body.mass
+    ctrl = HoldController(spec, vehicle, r_ref, r_exc, start)
     n_sub = round(LOG_DT / PHYSICS_DT)
     n_ctrl = round(spec.control_period / PHYSICS_DT)
     phase = round(spec.control_phase / PHYSICS_DT)
     n_total = round((spec.duration + spec.settle) / LOG_DT)
     n_skip = round(spec.settle / LOG_DT)
-    kp, kd, ki = np.array([3.0, 3.0, 4.0]), np.array([3.5, 3.5, 4.0]), np.array([0.8, 0.8, 1.5])
-    integ = np.zeros(3)
     events = sorted(spec.payload_events)
     nz = NOISE if noise else dict.fromkeys(NOISE, 0.0)
     k_d = float(truth.body.get("k_d", 0.0))
@@ -231,30 +224,7 @@ def fly(
             while events and events[0][0] <= t - spec.settle:
                 br.set_payload(events.pop(0)[1])
         if (i - phase) % n_ctrl == 0 or i == 0:
-            p_ref, v_ref, a_ref, low = ref.at(t)
-            err = p_ref - p
-            integ = np.clip(integ + err * spec.control_period, -2.0, 2.0)
-            a_cmd = a_ref + kp * err + kd * (v_ref - v) + ki * integ
-            a_cmd[:2] = np.clip(a_cmd[:2], -6.0, 6.0)
-            a_cmd[2] = float(np.clip(a_cmd[2], -5.0, 6.0))
-            f = a_cmd + np.array([0.0, 0.0, G]) + kd_m * v
-            T_d = float(np.linalg.norm(f))
-            bx, by, bz = f / T_d
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            phi = math.asin(max(-1.0, min(1.0, -(-sy * bx + cy * by))))
-            theta = math.atan2(cy * bx + sy * by, bz)
-            if not low and p[2] > 0.5:
-                phi += ex_roll.at(t)
-                theta += ex_pitch.at(t)
-                T_d += ex_thrust.at(t)
-            lim = math.radians(35.0)
-            T_c = th.a_T * T_d + th.b_T * (U_REF - th.U_ref) + th.T_h
-            cmd = (
-                max(-lim, min(lim, phi / na.k_roll)),
-                max(-lim, min(lim, theta / na.k_pitch)),
-                -2.0 * yaw,
-                max(0.0, min(1.0, T_c)),
-            )
+            cmd = ctrl.command(t, p, v, yaw, U_REF)
         if log_row and i // n_sub >= n_skip:
             m_p = p + r_sens.normal(0.0, nz["position"], 3)
             m_v = v + r_sens.normal(0.0, nz["velocity"], 3)

@@ -170,6 +170,67 @@ class _Steps:
         return self.value
 
 
+class HoldController:
+    """The bank flights' controller: a PID on the position reference of ``spec`` (random
+    waypoints, a low hover), feed-forward through the vehicle file, plus random attitude and
+    thrust steps away from the ground; ``rng_ref`` draws the reference, ``rng_exc`` the steps.
+    :meth:`command` is called at each controller tick."""
+
+    def __init__(
+        self,
+        spec: FlightSpec,
+        vehicle: VehicleParams,
+        rng_ref: np.random.Generator,
+        rng_exc: np.random.Generator,
+        start: np.ndarray,
+    ) -> None:
+        self.spec = spec
+        self.vehicle = vehicle
+        self.ref = _Reference(spec, rng_ref, start)
+        self.ex_roll = _Steps(rng_exc, spec.attitude_step, spec.dwell)
+        self.ex_pitch = _Steps(rng_exc, spec.attitude_step, spec.dwell)
+        self.ex_thrust = _Steps(rng_exc, spec.thrust_step, spec.dwell)
+        self.integ = np.zeros(3)
+        self.kd_m = vehicle.body.drag_kD / vehicle.body.mass
+
+    def command(
+        self, t: float, p: np.ndarray, v: np.ndarray, yaw: float, voltage: float
+    ) -> tuple[float, float, float, float]:
+        """(roll_cmd [rad], pitch_cmd [rad], yaw_rate_cmd [rad/s], thrust_cmd [0..1]) at time
+        ``t`` [s] from the position ``p`` [m] and velocity ``v`` [m/s] (ENU), the yaw [rad] and
+        the battery voltage [V]."""
+        na, th = self.vehicle.attitude, self.vehicle.thrust
+        p_ref, v_ref, a_ref, low = self.ref.at(t)
+        err = p_ref - p
+        self.integ = np.clip(self.integ + err * self.spec.control_period, -2.0, 2.0)
+        a_cmd = a_ref + _KP * err + _KD * (v_ref - v) + _KI * self.integ
+        a_cmd[:2] = np.clip(a_cmd[:2], -6.0, 6.0)
+        a_cmd[2] = float(np.clip(a_cmd[2], -5.0, 6.0))
+        f = a_cmd + np.array([0.0, 0.0, G]) + self.kd_m * v
+        T_d = float(np.linalg.norm(f))
+        bx, by, bz = f / T_d
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        phi = math.asin(max(-1.0, min(1.0, -(-sy * bx + cy * by))))
+        theta = math.atan2(cy * bx + sy * by, bz)
+        if not low and p[2] > 0.5:
+            phi += self.ex_roll.at(t)
+            theta += self.ex_pitch.at(t)
+            T_d += self.ex_thrust.at(t)
+        lim = math.radians(35.0)
+        T_c = th.a_T * T_d + th.b_T * (voltage - th.U_ref) + th.T_h
+        return (
+            max(-lim, min(lim, phi / na.k_roll)),
+            max(-lim, min(lim, theta / na.k_pitch)),
+            -2.0 * yaw,
+            max(0.0, min(1.0, T_c)),
+        )
+
+
+_KP = np.array([3.0, 3.0, 4.0])
+_KD = np.array([3.5, 3.5, 4.0])
+_KI = np.array([0.8, 0.8, 1.5])
+
+
 def fly(
     truth: EmulatorConfig,
     vehicle: VehicleParams,
@@ -185,24 +246,14 @@ def fly(
     r_ref, r_veh, r_exc = rng.spawn(3)
     start = np.array([spec.center[0], spec.center[1], 1.2])
     veh = TruthVehicle(truth, wind, r_veh, physics_dt, position=tuple(start))
-    ref = _Reference(spec, r_ref, start)
-    ex_roll = _Steps(r_exc, spec.attitude_step, spec.dwell)
-    ex_pitch = _Steps(r_exc, spec.attitude_step, spec.dwell)
-    ex_thrust = _Steps(r_exc, spec.thrust_step, spec.dwell)
-    na, th = vehicle.attitude, vehicle.thrust
-    kd_m = vehicle.body.drag_kD / vehicle.body.mass
+    ctrl = HoldController(spec, vehicle, r_ref, r_exc, start)
     n_sub = veh.steps_per(LOG_DT)
     n_total = round((spec.duration + spec.settle) / LOG_DT)
     n_skip = round(spec.settle / LOG_DT)
-    integ = np.zeros(3)
-    kp = np.array([3.0, 3.0, 4.0])
-    kd = np.array([3.5, 3.5, 4.0])
-    ki = np.array([0.8, 0.8, 1.5])
     events = sorted(spec.payload_events)
     rows: list[list[float]] = []
     truth_rows: list[list[float]] = []
     n_ctrl = veh.steps_per(spec.control_period)
-    ctrl_dt = spec.control_period
     phase = round(spec.control_phase / physics_dt)
     cmd = InnerLoopCommand(0.0, 0.0, 0.0, 0.0)
     for i in range(n_total * n_sub):
@@ -216,34 +267,8 @@ def fly(
             m = veh.measured()
         s = veh.truth()
         if (i - phase) % n_ctrl == 0 or i == 0:
-            p = np.array(s.p_enu)
-            v = np.array(s.v_enu)
-            p_ref, v_ref, a_ref, low = ref.at(t)
-            err = p_ref - p
-            integ = np.clip(integ + err * ctrl_dt, -2.0, 2.0)
-            a_cmd = a_ref + kp * err + kd * (v_ref - v) + ki * integ
-            a_cmd[:2] = np.clip(a_cmd[:2], -6.0, 6.0)
-            a_cmd[2] = float(np.clip(a_cmd[2], -5.0, 6.0))
-            f = a_cmd + np.array([0.0, 0.0, G]) + kd_m * v
-            T_d = float(np.linalg.norm(f))
-            bx, by, bz = f / T_d
-            cy, sy = math.cos(s.yaw), math.sin(s.yaw)
-            bxp = cy * bx + sy * by
-            byp = -sy * bx + cy * by
-            phi = math.asin(max(-1.0, min(1.0, -byp)))
-            theta = math.atan2(bxp, bz)
-            excite = not low and s.p_enu[2] > 0.5
-            if excite:
-                phi += ex_roll.at(t)
-                theta += ex_pitch.at(t)
-                T_d += ex_thrust.at(t)
-            lim = math.radians(35.0)
-            roll_cmd = max(-lim, min(lim, phi / na.k_roll))
-            pitch_cmd = max(-lim, min(lim, theta / na.k_pitch))
-            U = s.voltage
-            T_c = th.a_T * T_d + th.b_T * (U - th.U_ref) + th.T_h
-            T_c = max(0.0, min(1.0, T_c))
-            cmd = InnerLoopCommand(roll_cmd, pitch_cmd, -2.0 * s.yaw, T_c)
+            p, v = np.array(s.p_enu), np.array(s.v_enu)
+            cmd = InnerLoopCommand(*ctrl.command(t, p, v, s.yaw, s.voltage))
         if log_row and k >= n_skip:
             rows.append(
                 [t - spec.settle, *m.p_enu, *m.v_enu, m.roll, m.pitch, m.yaw, cmd.roll,
