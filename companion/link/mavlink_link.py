@@ -17,7 +17,11 @@ a real-time autopilot the control period is paced by the autopilot's clock (``ti
 so a PX4 SITL run faster than real time (``PX4_SIM_SPEED_FACTOR``) is flown at its own speed.
 
 Lockstep over a lossy link: when the emulator repeats the request of a step already answered
-(the answer was lost), the link answers it again; an older request is ignored.
+(the answer was lost), the link answers it again; an older request is ignored. The emulator
+repeats a request every 10 ms of wall time while it waits, so a step that takes the companion
+longer leaves repeats in the socket that crossed the answer on the wire: a repeat read within
+``ANSWER_GUARD_S`` (20 ms) of the answer is not answered again (a lost answer then costs at
+most one more repeat interval; a busy machine no longer doubles the handshake traffic).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ThrustParams
 from companion.link import frames, params
-from companion.link.telemetry import PX4_MODES, AutopilotTelemetry, Home
+from companion.link.telemetry import DIGESTED_IDS, PX4_MODES, AutopilotTelemetry, Home
 from companion.link.thrust import thrust_command
 from companion.link.transport import (
     LinkError,
@@ -54,7 +58,14 @@ T = TypeVar("T")
 AUTOPILOT_COMPONENT = 1
 TYPE_MASK_ATTITUDE_YAWRATE_THRUST = 1 | 2  # ignore body roll and pitch rates
 MAV_RESULT_ACCEPTED = 0
+ANSWER_GUARD_S = 0.02  # [s wall] a repeated step request this soon after the answer crossed it
 STREAM_INTERVAL_US = 20_000  # LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 50 Hz
+DECODED_IDS = DIGESTED_IDS | {
+    M.MAVLINK_MSG_ID_COMMAND_ACK,
+    M.MAVLINK_MSG_ID_PARAM_VALUE,
+    M.MAVLINK_MSG_ID_TIMESYNC,
+}
+"""What the link decodes; valid frames of other messages are counted and skipped."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,7 +102,7 @@ class MavlinkLink:
         self.stats = LinkStats()
         self.transport = UdpTransport(url, self.stats)
         self._signing_key = signing_key
-        self.codec = MavCodec(self.stats, signing_key)
+        self.codec = MavCodec(self.stats, signing_key, DECODED_IDS)
         self.telemetry = AutopilotTelemetry(self.stats, target_system=target_system)
         self._clock = clock
         self.thrust = thrust
@@ -102,6 +113,7 @@ class MavlinkLink:
         self._params: dict[str, tuple[float, int]] = {}
         self._barrier: int | None = None
         self._answered: int | None = None
+        self._answered_at = -math.inf
         self._next_tick: float | None = None
 
     # --- socket -------------------------------------------------------------------------
@@ -109,7 +121,7 @@ class MavlinkLink:
     def open(self) -> None:
         """Create the socket and, for udpout, greet the autopilot with a HEARTBEAT."""
         self.transport.open()
-        self.codec = MavCodec(self.stats, self._signing_key)  # a fresh signing stream
+        self.codec = MavCodec(self.stats, self._signing_key, DECODED_IDS)  # a fresh signing stream
         if self.transport.peer is not None:
             self._send_heartbeat()
 
@@ -190,8 +202,8 @@ class MavlinkLink:
     def _on_step_request(self, ts1: int) -> None:
         if self._barrier is not None and ts1 < self._barrier:
             return  # a late or duplicated request of an older step
-        if ts1 == self._answered:  # repeated: our answer was lost, say it again
-            self._answer(ts1)
+        if ts1 == self._answered and self._clock() - self._answered_at >= ANSWER_GUARD_S:
+            self._answer(ts1)  # repeated: our answer was lost, say it again
             self.stats.answers_resent += 1
         self._barrier = ts1
 
@@ -275,7 +287,9 @@ class MavlinkLink:
 
     def _answer(self, ts1: int) -> None:
         """The lockstep answer for the step requested with ``ts1``: a TIMESYNC response."""
-        self._send(M.MAVLink_timesync_message(max(1, int(self._clock() * 1e9)), ts1))
+        now = self._clock()
+        self._answered_at = now
+        self._send(M.MAVLink_timesync_message(max(1, int(now * 1e9)), ts1))
 
     def _hold_step(self, timeout_s: float = 5.0) -> None:
         """Lockstep: make sure a step is open (requested, not yet answered) so that what we

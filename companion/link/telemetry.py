@@ -217,3 +217,5 @@ _HANDLERS = {
     "ATTITUDE_TARGET": AutopilotTelemetry._attitude_target,
     "STATUSTEXT": AutopilotTelemetry._statustext,
 }
+DIGESTED_IDS = frozenset(getattr(M, f"MAVLINK_MSG_ID_{name}") for name in _HANDLERS)
+"""The message ids :meth:`AutopilotTelemetry.digest` takes (HEARTBEAT among them)."""

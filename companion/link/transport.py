@@ -15,6 +15,14 @@ MAVLink spec: the signature first, then the timestamp (strictly newer than the l
 library and pymavlink check it); a badly signed frame never moves a stream's timestamp
 (pymavlink 2.4.50 records the timestamp before it checks the signature, so one forged frame
 with a far-future timestamp would lock the autopilot out).
+
+Speed (the receive path is a fifth of a lockstep flight's CPU time): a datagram that holds
+exactly one MAVLink 2 frame (what PX4 and the emulator send) is framed here and handed to the
+decoder directly, without pymavlink's byte-stream state machine; any other datagram takes that
+state machine. With ``decode_ids`` given (the link's: the messages it digests), a valid frame
+of any other message is checked (known id, flags, CRC) and counted in ``stats.skipped``, not
+decoded: about half of PX4's onboard streams (ODOMETRY, ATTITUDE, GLOBAL_POSITION_INT, ...)
+are of no use to the link. On a signed link every frame is decoded (its signature checked).
 """
 
 from __future__ import annotations
@@ -98,7 +106,8 @@ def load_signing_key(path: Path) -> bytes:
 class LinkStats:
     """Counters for the link's health: datagrams read (``foreign``: from an address other than
     the autopilot's), frames accepted (``received``), dropped (``rejected``, by reason) and
-    valid but not from the autopilot (``ignored``)."""
+    valid but not from the autopilot (``ignored``); ``skipped``: accepted frames of messages
+    the link does not use, not decoded (so never ``ignored``)."""
 
     received: int = 0
     rejected: int = 0
@@ -109,6 +118,7 @@ class LinkStats:
     foreign: int = 0
     ignored: int = 0
     answers_resent: int = 0
+    skipped: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
 
     def reject(self, reason: str) -> None:
@@ -159,11 +169,32 @@ def _new_parser() -> _Parser:
     return mav
 
 
-class MavCodec:
-    """MAVLink 2 frames to and from bytes, with signing; counts what it drops in ``stats``."""
+HEADER_AND_CRC = mavlink.HEADER_LEN_V2 + 2
 
-    def __init__(self, stats: LinkStats, signing_key: bytes | None = None) -> None:
+
+def _single_frame(data: bytes) -> bool:
+    """True when ``data`` is exactly one MAVLink 2 frame by its header's length fields."""
+    n = len(data)
+    if n < HEADER_AND_CRC or data[0] != mavlink.PROTOCOL_MARKER_V2:
+        return False
+    signature = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if data[2] & M.MAVLINK_IFLAG_SIGNED else 0
+    return n == HEADER_AND_CRC + data[1] + signature
+
+
+class MavCodec:
+    """MAVLink 2 frames to and from bytes, with signing; counts what it drops in ``stats``.
+
+    ``decode_ids``: the message ids to decode (None: all); see the module docstring.
+    """
+
+    def __init__(
+        self,
+        stats: LinkStats,
+        signing_key: bytes | None = None,
+        decode_ids: frozenset[int] | None = None,
+    ) -> None:
         self.stats = stats
+        self.decode_ids = decode_ids
         self.mav = _new_parser()
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key
@@ -182,6 +213,8 @@ class MavCodec:
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """The valid messages of one datagram; every frame dropped is counted by reason."""
+        if _single_frame(data):
+            return self._parse_frame(data)
         try:
             messages = self.mav.parse_buffer(data) or []
         except Exception as exc:  # robust parsing returns BAD_DATA; anything else lands here
@@ -198,7 +231,7 @@ class MavCodec:
         for msg in messages:
             kind = msg.get_type()
             if kind == "BAD_DATA":
-                self.stats.reject(self._bad_data_reason(msg))
+                self.stats.reject(self._bad_data_reason(str(msg.reason), bytes(msg.get_msgbuf())))
             elif kind.startswith("UNKNOWN_"):
                 self.stats.reject("unknown message id")
             else:
@@ -206,14 +239,50 @@ class MavCodec:
                 valid.append(msg)
         return valid
 
+    def _parse_frame(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """One whole MAVLink 2 frame: checked in pymavlink's order (flags, known id, CRC,
+        signature), then decoded, or skipped when its id is not in ``decode_ids``."""
+        stats = self.stats
+        flags = data[2]
+        if flags & ~M.MAVLINK_IFLAG_SIGNED:
+            stats.reject("bad incompat flags")
+            return []
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        msg_type = mavlink.mavlink_map.get(msg_id)
+        if msg_type is None:
+            stats.reject("unknown message id")
+            return []
+        if (
+            self.decode_ids is not None
+            and msg_id not in self.decode_ids
+            and self.mav.signing.secret_key is None
+        ):
+            end = len(data) - 2 - (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags else 0)
+            crc = mavlink.x25crc(data[1:end] + bytes((msg_type.crc_extra,))).crc
+            if crc != data[end] | (data[end + 1] << 8):
+                stats.reject("bad CRC")
+                return []
+            stats.received += 1
+            stats.skipped += 1
+            return []
+        try:
+            msg = self.mav.decode(bytearray(data))
+        except mavlink.MAVError as exc:
+            stats.reject(self._bad_data_reason(exc.message, data))
+            return []
+        except Exception as exc:  # as in parse(): nothing that arrives raises
+            stats.reject(f"parser error: {type(exc).__name__}")
+            return []
+        stats.received += 1
+        return [msg]
+
     def pending_bytes(self) -> int:
         """Bytes the parser holds between datagrams (always 0: nothing is carried over)."""
         return int(self.mav.buf_len())
 
-    def _bad_data_reason(self, msg: mavlink.MAVLink_message) -> str:
-        reason = str(getattr(msg, "reason", ""))
+    def _bad_data_reason(self, reason: str, frame: bytes) -> str:
+        """The ``by_reason`` name of a frame pymavlink refused with ``reason``."""
         if reason.startswith("Invalid signature"):
-            frame = bytes(msg.get_msgbuf())
             signed = len(frame) > 2 and frame[0] == 0xFD and frame[2] & M.MAVLINK_IFLAG_SIGNED
             return (self.mav.failure or "bad signature") if signed else "unsigned"
         for prefix, name in _BAD_DATA_REASONS:

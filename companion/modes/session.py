@@ -21,7 +21,7 @@ from companion.embedded import EmulatorProcess
 from companion.flight.loop import FlightLoop
 from companion.link.mavlink_link import MavlinkLink, load_signing_key
 from companion.telemetry.mcap_recorder import McapRecorder
-from companion.telemetry.sink import MemorySink, TeeSink, TelemetrySink
+from companion.telemetry.sink import NullSink, TeeSink, TelemetrySink
 from companion.telemetry.zenoh_bus import BusConfig, TelemetryBus
 
 log = logging.getLogger(__name__)
@@ -103,7 +103,7 @@ class Session:
                 ).open()
                 stack.callback(bus.close)
                 sinks.append(bus)
-            self.sink = TeeSink(*sinks) if sinks else MemorySink()
+            self.sink = TeeSink(*sinks) if sinks else NullSink()  # nothing reads it
             self.link.connect()
             log.info(
                 "autopilot: system %s, %s", self.link.target_system, self.link.autopilot_version

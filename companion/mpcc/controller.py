@@ -46,7 +46,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.control.base import CommandLimits, finite_or
+from companion.control.base import CommandLimits
 from companion.gp.model import GPMap
 from companion.model.quadrotor import (
     IPHI,
@@ -164,18 +164,26 @@ class Plan:
 
 
 def _hermite(
-    t0: float, t1: float, p0: FloatArray, v0: FloatArray, p1: FloatArray, v1: FloatArray, t: float
+    t0: FloatArray,
+    t1: FloatArray,
+    p0: FloatArray,
+    v0: FloatArray,
+    p1: FloatArray,
+    v1: FloatArray,
+    t: FloatArray,
 ) -> FloatArray:
+    """Cubic Hermite interpolation at times ``t`` (M,) on segments ``[t0, t1]`` (M,) with end
+    positions ``p0``, ``p1`` and velocities ``v0``, ``v1`` (M, 3); ``p0`` where ``t1 <= t0``."""
     h = t1 - t0
-    if h <= 0:
-        return p0.copy()
-    s = (t - t0) / h
+    s = np.divide(t - t0, h, out=np.zeros_like(h), where=h > 0)
     h00 = 2 * s**3 - 3 * s**2 + 1
     h10 = s**3 - 2 * s**2 + s
     h01 = -2 * s**3 + 3 * s**2
     h11 = s**3 - s**2
-    out: FloatArray = h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
-    return out
+    out: FloatArray = (
+        h00[:, None] * p0 + (h10 * h)[:, None] * v0 + h01[:, None] * p1 + (h11 * h)[:, None] * v1
+    )
+    return np.where((h > 0)[:, None], out, p0)
 
 
 class PredictionTracker:
@@ -188,20 +196,26 @@ class PredictionTracker:
     step ``j``'s tally (and the outer product of its horizontal part to ``outer_xy``, the
     model error the obstacle constraints are tightened by, :mod:`companion.mpcc.tightening`).
     The thesis' "goodness of fit" (Table 3-2) is read as this RMSE; ``rmse(1)`` is the
-    one-step figure, ``rmse(N)`` the full-horizon (1 s) one.
+    one-step figure, ``rmse(N)`` the full-horizon (1 s) one. The last ``N + 2`` plans are
+    kept (a ring of arrays: scoring is vectorised over them).
     """
 
     def __init__(self, horizon: int, dt: float) -> None:
         self.horizon = horizon
         self.dt = dt
-        self._pending: deque[tuple[float, FloatArray]] = deque(maxlen=horizon + 2)
+        self._capacity = horizon + 2
+        self._t0 = np.full(self._capacity, np.nan)
+        self._pred = np.zeros((self._capacity, horizon, 3))
+        self._next = 0
+        self._leads = np.arange(1, horizon + 1) * dt
         self.sum_sq = np.zeros(horizon)
         self.outer_xy = np.zeros((horizon, 2, 2))
         self.count = np.zeros(horizon, dtype=np.int64)
 
     def reset(self) -> None:
         """Forget pending predictions and the tallies."""
-        self._pending.clear()
+        self._t0[:] = np.nan
+        self._next = 0
         self.sum_sq[:] = 0.0
         self.outer_xy[:] = 0.0
         self.count[:] = 0
@@ -210,30 +224,35 @@ class PredictionTracker:
         self, t: float, times: FloatArray, positions: FloatArray, velocities: FloatArray
     ) -> None:
         """Register a predicted trajectory (``times`` ascending, from ``t``)."""
-        pred = np.empty((self.horizon, 3))
-        for j in range(1, self.horizon + 1):
-            tj = t + j * self.dt
-            i = int(np.clip(np.searchsorted(times, tj) - 1, 0, len(times) - 2))
-            pred[j - 1] = _hermite(
-                times[i],
-                times[i + 1],
-                positions[i],
-                velocities[i],
-                positions[i + 1],
-                velocities[i + 1],
-                tj,
-            )
-        self._pending.append((t, pred))
+        tj = t + self._leads
+        i = np.clip(np.searchsorted(times, tj) - 1, 0, len(times) - 2)
+        slot = self._next % self._capacity
+        self._pred[slot] = _hermite(
+            times[i],
+            times[i + 1],
+            positions[i],
+            velocities[i],
+            positions[i + 1],
+            velocities[i + 1],
+            tj,
+        )
+        self._t0[slot] = t
+        self._next += 1
 
     def observe(self, t: float, p: FloatArray) -> None:
         """Score the pending predictions for time ``t`` against the measured ``p`` (3,)."""
-        for t0, pred in self._pending:
-            j = round((t - t0) / self.dt)
-            if 1 <= j <= self.horizon and abs(t - (t0 + j * self.dt)) < self.dt / 4:
-                e = p - pred[j - 1]
-                self.sum_sq[j - 1] += float(e @ e)
-                self.outer_xy[j - 1] += np.outer(e[:2], e[:2])
-                self.count[j - 1] += 1
+        t0 = self._t0
+        with np.errstate(invalid="ignore"):  # empty slots are NaN and never match
+            j = np.rint((t - t0) / self.dt)
+            hit = (j >= 1) & (j <= self.horizon) & (np.abs(t - (t0 + j * self.dt)) < self.dt / 4)
+        k = np.flatnonzero(hit)
+        if k.size == 0:
+            return
+        jj = j[k].astype(np.int64) - 1
+        e = p[None, :] - self._pred[k, jj]
+        np.add.at(self.sum_sq, jj, np.einsum("ij,ij->i", e, e))
+        np.add.at(self.outer_xy, jj, e[:, :2, None] * e[:, None, :2])
+        np.add.at(self.count, jj, 1)
 
     def rmse(self, horizon_step: int | None = None) -> float:
         """RMSE [m] at one horizon step (1..N) or pooled over all (``None``)."""
@@ -429,11 +448,12 @@ class MpccController:
             u = self._fallback_input(t)
             if u is not None:
                 self.stats.fallbacks += 1
-        brake = brake_command(state, self.model, self.limits)
         if u is None:
             self.stats.brakes += 1
-            u = brake
-        out = finite_or(np.asarray(u, dtype=np.float64), brake)
+            u = brake_command(state, self.model, self.limits)
+        out = np.asarray(u, dtype=np.float64)
+        if out.shape != (4,) or not np.all(np.isfinite(out)):  # never NaN: brake
+            out = brake_command(state, self.model, self.limits)
         self._history.append((t, out.copy()))
         self.stats.step_ms.append((time.perf_counter() - t_start) * 1e3)
         return out
@@ -507,8 +527,8 @@ class MpccController:
         i = int(np.argmin(d))
         best = float(s[i])
         # one Newton step on the tangential error
-        _, tan, _ = self.path.evaluate(best)
-        best += float(tan @ (p - self.path.evaluate(best)[0]))
+        pos, tan, _ = self.path.evaluate(best)
+        best += float(tan @ (p - pos))
         if s_guess is not None:
             return float(np.clip(best, max(s[0], 0.0), s[-1]))
         return float(self.path.wrap(best)) if self.path.closed else float(np.clip(best, 0, L))
@@ -530,16 +550,15 @@ class MpccController:
         out: FloatArray = v * np.clip((end - s) / ramp, 0.0, 1.0)
         return out
 
-    def _sides(self, X: FloatArray, tangents: FloatArray) -> list[float]:
+    def _sides(self, p0: FloatArray, t0: FloatArray) -> list[float]:
         """Which side (+1 left, -1 right of the path) to pass each obstacle on.
 
         Chosen when the vehicle comes within 3 m of an obstacle's clearance circle: the side
         of the path (at the vehicle's progress) the vehicle is on relative to the obstacle
-        (left on a tie), kept until it is 4 m away, so the choice does not chatter.
+        (left on a tie), kept until it is 4 m away, so the choice does not chatter. ``p0``
+        the vehicle's horizontal position (2,) [m], ``t0`` the path's unit tangent (3,) there.
         """
         out = []
-        p0 = X[0, 0:2]
-        t0 = self.path.tangent(X[0, IS])
         n0 = np.array([-t0[1], t0[0]])
         for i, ob in enumerate(self.obstacles):
             key = (ob.x, ob.y, ob.radius, i)
@@ -636,7 +655,7 @@ class MpccController:
         self._last_cov = cov
         ps = np.zeros((ocp.n_stage, self.N))
         ps[0] = self._v_ref(X[:-1, IS])
-        tangents = self.path.tangent(X[1:, IS])
+        tangents = self.path.tangent(X[:, IS])  # the first for the side, the rest for stages
         ps[1:] = obstacle_params(
             self.obstacles,
             X[1:, 0:2],
@@ -645,8 +664,8 @@ class MpccController:
             delta=self.config.delta,
             r_quad=self.config.r_quad,
             max_obstacles=ocp.n_obs,
-            tangents=tangents,
-            sides=self._sides(X, tangents),
+            tangents=tangents[1:],
+            sides=self._sides(X[0, 0:2], tangents[0]),
             bias=self.config.deadlock_bias,
             extra_clearance=self._sampling_margin(X),
         ).T

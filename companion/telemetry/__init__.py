@@ -5,7 +5,8 @@
 - :mod:`.mcap_recorder` / :mod:`.mcap_reader`: one MCAP file per flight, and back.
 - :mod:`.zenoh_bus`: :class:`~.zenoh_bus.TelemetryBus` on ``windnav/<vehicle>/...`` (imported
   from its module, so that reading logs does not load zenoh).
-- :mod:`.sink`: the :class:`TelemetrySink` protocol, :class:`MemorySink`, :class:`TeeSink`.
+- :mod:`.sink`: the :class:`TelemetrySink` protocol, :class:`MemorySink`,
+  :class:`NullSink`, :class:`TeeSink`.
 
 See docs/telemetry.md.
 """
@@ -23,7 +24,7 @@ from companion.telemetry.mcap_reader import (
     read_recording,
 )
 from companion.telemetry.mcap_recorder import McapRecorder
-from companion.telemetry.sink import MemorySink, TeeSink, TelemetrySink
+from companion.telemetry.sink import MemorySink, NullSink, TeeSink, TelemetrySink
 
 __all__ = [
     "OPTIONAL_COLUMNS",
@@ -33,6 +34,7 @@ __all__ = [
     "McapReadError",
     "McapRecorder",
     "MemorySink",
+    "NullSink",
     "Recording",
     "TeeSink",
     "TelemetrySink",

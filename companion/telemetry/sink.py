@@ -1,8 +1,9 @@
 """The telemetry sink protocol shared by the MCAP recorder, the zenoh bus and test fakes.
 
 The flight loop holds one :class:`TelemetrySink`; the CLI composes the real ones with
-:class:`TeeSink`. :class:`MemorySink` keeps the messages in a list (a small fake for tests and
-for runs that want no networking).
+:class:`TeeSink`. :class:`MemorySink` keeps the messages in a list (a small fake for tests);
+:class:`NullSink` drops them unencoded (a flight that neither records nor publishes, such as a
+campaign lap: encoding every message costs about a tenth of a lap's CPU time).
 """
 
 from __future__ import annotations
@@ -75,6 +76,28 @@ class MemorySink:
 
     def close(self) -> None:
         self.closed = True
+
+
+class NullSink:
+    """A :class:`TelemetrySink` that drops every message without encoding it."""
+
+    def state(self, s: VehicleState) -> None:
+        del s
+
+    def setpoint(self, t: float, u: ArrayLike, thrust_cmd: float) -> None:
+        del t, u, thrust_cmd
+
+    def plan(self, t: float, positions: ArrayLike, covariances: ArrayLike | None = None) -> None:
+        del t, positions, covariances
+
+    def gp(self, t: float, points: ArrayLike, mean: ArrayLike, variance: ArrayLike) -> None:
+        del t, points, mean, variance
+
+    def event(self, t: float, text: str, *, level: str = "info", kind: str = "") -> None:
+        del t, text, level, kind
+
+    def close(self) -> None:
+        """Nothing to finish."""
 
 
 class TeeSink:
