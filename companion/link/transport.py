@@ -169,7 +169,8 @@ def _new_parser() -> _Parser:
     return mav
 
 
-HEADER_AND_CRC = mavlink.HEADER_LEN_V2 + 2
+HEADER_AND_CRC: int = mavlink.HEADER_LEN_V2 + 2
+SIGNATURE_LEN: int = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 
 
 def _single_frame(data: bytes) -> bool:
@@ -177,7 +178,7 @@ def _single_frame(data: bytes) -> bool:
     n = len(data)
     if n < HEADER_AND_CRC or data[0] != mavlink.PROTOCOL_MARKER_V2:
         return False
-    signature = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if data[2] & M.MAVLINK_IFLAG_SIGNED else 0
+    signature = SIGNATURE_LEN if data[2] & M.MAVLINK_IFLAG_SIGNED else 0
     return n == HEADER_AND_CRC + data[1] + signature
 
 
@@ -257,7 +258,7 @@ class MavCodec:
             and msg_id not in self.decode_ids
             and self.mav.signing.secret_key is None
         ):
-            end = len(data) - 2 - (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags else 0)
+            end = len(data) - 2 - (SIGNATURE_LEN if flags else 0)
             crc = mavlink.x25crc(data[1:end] + bytes((msg_type.crc_extra,))).crc
             if crc != data[end] | (data[end + 1] << 8):
                 stats.reject("bad CRC")
