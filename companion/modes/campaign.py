@@ -48,14 +48,13 @@ from tqdm import tqdm
 from companion.config import load_vehicle
 from companion.embedded import default_vehicle
 from companion.errors import CompanionError
-from companion.gp.model import GPMap
-from companion.model.quadrotor import NominalModel
 from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.laps import CONSTRAINTS
 from companion.modes.session import SessionOptions
 from companion.mpcc.config import MpccConfig
-from companion.mpcc.controller import MpccController
-from companion.mpcc.solver import build
+from companion.mpcc.controller import sqp_options, structure_of
+from companion.mpcc.ocp import MpccOcp
+from companion.mpcc.solver import SqpSolver, build
 from companion.path.paths import named_path
 
 log = logging.getLogger(__name__)
@@ -202,9 +201,9 @@ class LapRunner:
         self.delta = delta
         self.config = dataclasses.replace(MpccConfig(), deadline_s=LAP_DEADLINE_S)
         path = named_path("lemniscate", 1.0)
-        model = NominalModel.from_vehicle(load_vehicle(self.vehicle))
-        gp = GPMap.load(self.gp) if self.gp is not None else None
-        build(MpccController(path, model, self.config, gp=gp).ocp)
+        ocp = MpccOcp(path, structure_of(self.config))
+        build(ocp)
+        self.solver = SqpSolver(ocp, sqp_options(self.config))  # every lap reuses it
 
     def ready(self) -> bool:
         """True once built (the driver waits for every worker before timing the laps)."""
@@ -233,6 +232,7 @@ class LapRunner:
                 progress=False,
                 compile=False,
                 mpcc=self.config,
+                mpcc_solver=self.solver,
             )
         )
         child1 = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -30,6 +30,7 @@ from companion.modes.laps import CONTROLLERS, fly_reference
 from companion.modes.session import Session, SessionOptions
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import Obstacle
+from companion.mpcc.solver import SqpSolver
 from companion.path.metrics import lap_safety
 from companion.path.paths import NAMED_PATHS as PATHS
 from companion.path.paths import Path, Polyline, TrackingReference
@@ -55,7 +56,9 @@ class FlyOptions:
     """What to fly. ``controller`` a name of :data:`CONTROLLERS`; ``speed`` [m/s] the path
     speed of the PID and the LQR; the MPCC tracks ``v_ref`` of its settings ``mpcc`` (a TOML
     file read by the strict loader, or the settings themselves; None: the defaults, 2 m/s as
-    thesis Table 3-1), ``constraints`` and ``delta`` override its constraint kind and delta."""
+    thesis Table 3-1), ``constraints`` and ``delta`` override its constraint kind and delta;
+    ``mpcc_solver`` a solver already built for this path and those settings (a campaign reuses
+    one per worker), None: built for the flight."""
 
     session: SessionOptions
     controller: str = "pid"
@@ -69,6 +72,7 @@ class FlyOptions:
     delta: float | None = None  # None: the MPCC settings' (0.05 by default)
     obstacle: bool = True
     compile: bool = True
+    mpcc_solver: SqpSolver | None = None
 
 
 def contour_errors(path: Path, positions: np.ndarray, samples: int = 4000) -> np.ndarray:

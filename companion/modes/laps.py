@@ -228,6 +228,7 @@ def mpcc_lap(options: FlyOptions, path: Path, model: NominalModel) -> Lap:
         gp=gp,
         obstacles=obstacles,
         distance=path.length,
+        solver=options.mpcc_solver,
         compile=options.compile,
     )
     log.info("MPCC ready in %.1f s (compiled: %s)", time.perf_counter() - t0, ctrl.solver.compiled)
