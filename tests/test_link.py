@@ -13,7 +13,14 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import load_vehicle
-from companion.link.mavlink_link import MavlinkLink, SigningKeyError, load_signing_key
+from companion.link.mavlink_link import (
+    ANSWER_GUARD_S,
+    DECODED_IDS,
+    MavlinkLink,
+    SigningKeyError,
+    load_signing_key,
+)
+from companion.link.transport import LinkStats, MavCodec
 from tests.paths import VEHICLE
 
 THRUST = load_vehicle(VEHICLE).thrust
@@ -304,3 +311,48 @@ def test_real32_parameter_codec_is_the_float(value: float) -> None:
     from companion.link import params
 
     assert params.decode(params.encode(value, 9), 9) == value
+
+
+# --- the receive path: one-frame datagrams, skipped messages, lockstep answers ------------------
+
+
+def _frame(msg: mavlink.MAVLink_message) -> bytes:
+    data: bytes = msg.pack(mavlink.MAVLink(None, 1, 1))
+    return data
+
+
+def test_the_one_frame_path_decodes_as_pymavlink_does() -> None:
+    """A one-frame datagram (fast path) and the same frames two to a datagram (pymavlink's
+    stream parser) give the same messages; a frame of an id not decoded is checked, counted
+    and skipped."""
+    hb = _frame(mavlink.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3))
+    pos = _frame(mavlink.MAVLink_local_position_ned_message(1000, 1.5, -2.0, -3.0, 0.1, 0, 0))
+    att = _frame(mavlink.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0, 0, 0))
+    stats = LinkStats()
+    codec = MavCodec(stats, decode_ids=DECODED_IDS)
+    one = [m.to_dict() for d in (hb, pos) for m in codec.parse(d)]
+    both = [m.to_dict() for m in MavCodec(LinkStats()).parse(hb + pos)]
+    assert one == both and [m["mavpackettype"] for m in one] == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+    assert codec.parse(att) == [] and stats.skipped == 1 and stats.received == 3
+    bad_crc = att[:-2] + bytes([att[-2] ^ 0xFF, att[-1]])
+    assert codec.parse(bad_crc) == [] and stats.by_reason == {"bad CRC": 1}
+    assert [m.get_type() for m in MavCodec(LinkStats()).parse(att)] == ["ATTITUDE"]
+
+
+def test_a_repeat_that_crossed_the_answer_is_not_answered_again(
+    pair: tuple[FakeAutopilot, MavlinkLink, FakeClock],
+) -> None:
+    ap, link, clock = pair
+    link.lockstep = True
+    request = mavlink.MAVLink_timesync_message(0, 1_050_000_000)
+    ap.send(request)
+    link.wait_step()
+    link.end_step()
+    ap.send(request)  # sent before the answer arrived: it crossed it
+    link.poll(0.2)
+    clock.now += 2 * ANSWER_GUARD_S
+    ap.send(request)  # still asking after the guard: the answer was lost
+    link.poll(0.2)
+    answers = [m.ts1 for m in ap.receive(0.3) if m.get_type() == "TIMESYNC"]
+    assert answers == [1_050_000_000, 1_050_000_000]
+    assert link.stats.answers_resent == 1

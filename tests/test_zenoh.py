@@ -25,7 +25,7 @@ import companion
 from companion.state import VehicleState
 from companion.telemetry import schemas
 from companion.telemetry.mcap_recorder import McapRecorder
-from companion.telemetry.sink import MemorySink, TeeSink, TelemetrySink
+from companion.telemetry.sink import MemorySink, NullSink, TeeSink, TelemetrySink
 from companion.telemetry.zenoh_bus import BusConfig, BusError, TelemetryBus
 from tests.procs import sigint_default
 
@@ -65,7 +65,7 @@ def test_bad_endpoint_is_a_clear_error() -> None:
 
 def test_sinks_share_one_protocol(tmp_path: Path) -> None:
     with McapRecorder(tmp_path / "f.mcap") as rec:
-        for sink in (MemorySink(), TelemetryBus(), rec, TeeSink()):
+        for sink in (MemorySink(), NullSink(), TelemetryBus(), rec, TeeSink()):
             assert isinstance(sink, TelemetrySink)
 
 
