@@ -29,7 +29,12 @@ from companion.mpcc.constraints import (
     ellipsoid_matrix,
     obstacle_params,
 )
-from companion.mpcc.controller import MpccController, sqp_options, structure_of
+from companion.mpcc.controller import (
+    MpccController,
+    PredictionTracker,
+    sqp_options,
+    structure_of,
+)
 from companion.mpcc.ocp import NXA, MpccOcp, OcpStructure, gp_params, path_errors, path_errors_np
 from companion.mpcc.sim import (
     constant_wind,
@@ -415,3 +420,27 @@ def test_config_loads_strictly_from_toml(tmp_path: FsPath) -> None:
     bad.write_text("delta = 0.9\n")
     with pytest.raises(ConfigError, match="delta"):
         load(MpccConfig, bad)
+
+
+def test_prediction_tracker_scores_each_lead_time_once() -> None:
+    """Plans predict ``t + j dt`` by Hermite interpolation (exact on a cubic); a sample on a
+    plan's grid is scored at its lead step, one off the grid nowhere; only the last N + 2
+    plans are kept."""
+    tracker = PredictionTracker(horizon=4, dt=0.05)
+    times = np.array([0.0, 0.1, 0.2])  # coarser than dt: the points between are interpolated
+    pos = np.column_stack([times**3, 2 * times, np.zeros(3)])
+    vel = np.column_stack([3 * times**2, np.full(3, 2.0), np.zeros(3)])
+    tracker.add(0.0, times, pos, vel)
+    for j in range(1, 5):
+        t = 0.05 * j
+        tracker.observe(t, np.array([t**3 + 0.1, 2 * t, 0.0]))  # 0.1 m off in x
+    tracker.observe(0.07, np.zeros(3))  # between lead steps: not scored
+    assert tracker.count.tolist() == [1, 1, 1, 1]
+    assert tracker.sum_sq == pytest.approx(np.full(4, 0.01))
+    assert tracker.outer_xy[:, 0, 0] == pytest.approx(np.full(4, 0.01))
+    assert tracker.outer_xy[:, 1, 1] == pytest.approx(np.zeros(4), abs=1e-18)
+    assert tracker.rmse(1) == pytest.approx(0.1) and tracker.rmse() == pytest.approx(0.1)
+    for k in range(1, 7):  # six newer plans push the one at t = 0 out of the ring
+        tracker.add(0.02 * k, times + 0.02 * k, pos, vel)
+    tracker.observe(0.05, np.zeros(3))  # only the plan at t = 0 had 0.05 on its grid
+    assert tracker.count.tolist() == [1, 1, 1, 1]
