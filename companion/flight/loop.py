@@ -80,6 +80,12 @@ class FlightLoop:
             severity, text = texts.popleft()
             self.sink.event(t, text, level=SEVERITY_LEVEL.get(severity, "info"), kind="autopilot")
 
+    @property
+    def recorded_disarmed(self) -> bool:
+        """Whether the last telemetry sample handed to the sink showed the vehicle disarmed
+        (the state a step returns may already show a HEARTBEAT that no sample carried yet)."""
+        return self._armed is False
+
     def _heartbeat_events(self, sample: VehicleState) -> None:
         """``Mode: X``, ``Armed`` and ``Disarmed`` events (kind ``heartbeat``) at each change
         the HEARTBEAT shows: PX4 reports its mode nowhere else, and once disarmed it shows the

@@ -114,11 +114,14 @@ def start_offboard(loop: FlightLoop, controller: Controller) -> VehicleState:
 
 
 def land(loop: FlightLoop, max_s: float = 60.0) -> VehicleState:
-    """NAV_LAND and step until the autopilot disarms after touchdown."""
+    """NAV_LAND and step until the autopilot disarms after touchdown and the recording holds
+    a disarmed sample (a HEARTBEAT read last in a step shows in its state before any sample)."""
     if not loop.link.land():
         raise FlightError("land refused")
     loop.event("landing")
-    return loop.run_until(lambda s: not s.armed, None, int(max_s * STEPS_PER_S), "landing")
+    return loop.run_until(
+        lambda s: not s.armed and loop.recorded_disarmed, None, int(max_s * STEPS_PER_S), "landing"
+    )
 
 
 def fly_for(
