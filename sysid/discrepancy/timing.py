@@ -45,7 +45,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from sysid.logs.stamps import COMMAND_COLUMNS, CommandStamps
+from sysid.logs.stamps import CommandStamps, change_samples
 
 FloatArray = NDArray[np.float64]
 
@@ -102,15 +102,6 @@ class CommandTiming:
             "or the stamps jitter): their instants are known to one sample; timing "
             f"resolution {1000 * self.resolution:.1f} ms"
         )
-
-
-def change_samples(cols: dict[str, FloatArray], n: int) -> NDArray[np.bool_]:
-    """``True`` at samples ``i >= 1`` where any command column differs from sample ``i - 1``."""
-    out = np.zeros(n, dtype=bool)
-    for c in COMMAND_COLUMNS:
-        if c in cols:
-            out[1:] |= np.diff(cols[c]) != 0.0
-    return out
 
 
 def _phase_window(lo: FloatArray, w: FloatArray, T: float) -> tuple[float, float, float]:

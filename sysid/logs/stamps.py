@@ -12,6 +12,7 @@ clock.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,13 +38,19 @@ class CommandStamps:
         return len(self.after)
 
 
+def change_samples(cols: Mapping[str, FloatArray], n: int) -> NDArray[np.bool_]:
+    """``True`` at samples ``i >= 1`` where any command column differs from sample ``i - 1``."""
+    out = np.zeros(n, dtype=bool)
+    for c in COMMAND_COLUMNS:
+        if c in cols:
+            out[1:] |= np.diff(cols[c]) != 0.0
+    return out
+
+
 def command_stamps(log: FlightLog) -> CommandStamps:
     """The change intervals of ``log``'s commands (module docstring); ``log`` as its rows were
     stamped, not resampled."""
     t = log.t
-    changed = np.zeros(len(t), dtype=bool)
-    for c in COMMAND_COLUMNS:
-        if log.has(c):
-            changed[1:] |= np.diff(log.column(c)) != 0.0
-    i = np.flatnonzero(changed)
+    cols = {c: log.column(c) for c in COMMAND_COLUMNS if log.has(c)}
+    i = np.flatnonzero(change_samples(cols, len(t)))
     return CommandStamps(t[i - 1].astype(np.float64), t[i].astype(np.float64))
