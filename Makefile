@@ -30,7 +30,7 @@ test: $(STAMP)
 
 # The suite with a CPU hog on every core and SIGINT ignored (not in every CI run; must pass).
 stress: $(STAMP)
-	tests/stress_check.sh -q
+	tests/stress_check.sh -q -n 2 --dist loadgroup
 
 bench: $(STAMP)
 	$(BIN)/python -m sim_autopilot.bench

@@ -82,9 +82,9 @@ _EVENT_SCHEMA = {
 }
 
 
-
 class RecordError(SimAutopilotError, OSError):
     """The truth recording cannot be written (it exists and no ``--force``, no such folder)."""
+
 
 class _UnbufferedFile:
     """A write-only file without a user-space buffer: what the writer writes is in the OS."""

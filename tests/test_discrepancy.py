@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.config import load_vehicle
 from companion.telemetry.flightlog import FlightLog
@@ -46,6 +49,7 @@ from sysid.discrepancy.model import (
     lag_interval_mean,
     make_context,
     nominal_params,
+    second_order_step,
 )
 from sysid.discrepancy.stats import (
     autocorr,
@@ -147,6 +151,29 @@ def test_rate_limited_lag_step_matches_fine_integration(
     for _ in range(n):
         y += max(-rate, min(rate, (target - y) / tau)) * dt / n
     assert _limited_step(y0, target, dt, tau, rate) == pytest.approx(y, abs=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    omega_n=st.floats(1.0, 900.0),
+    zeta=st.floats(0.0, 3.0),
+    s=st.lists(st.floats(0.0, 0.3), min_size=1, max_size=5),
+)
+def test_second_order_step_equals_the_matrix_exponential(
+    omega_n: float, zeta: float, s: list[float]
+) -> None:
+    """The closed form of the held-input step (under-, critically and overdamped) against
+    scipy's expm of the augmented system."""
+    c, tau = 1.0 / omega_n**2, 2.0 * zeta / omega_n
+    Phi, Gam = second_order_step(c, tau, np.array(s))
+    A = np.array([[0.0, 1.0], [-1.0 / c, -tau / c], [0.0, 0.0]])
+    for i, si in enumerate(s):
+        M = np.zeros((3, 3))
+        M[:, :2] = A * si
+        M[1, 2] = si / c
+        E = scipy.linalg.expm(M)
+        np.testing.assert_allclose(Phi[i], E[:2, :2], atol=1e-9 * max(1.0, omega_n))
+        np.testing.assert_allclose(Gam[i], E[:2, 2], atol=1e-9 * max(1.0, omega_n))
 
 
 def test_ground_gain_known_values() -> None:

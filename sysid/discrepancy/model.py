@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
 from scipy.signal import lfilter, lfiltic
 
 from companion.config import VehicleParams
@@ -171,15 +170,41 @@ def change_instants(tr: Track, delay: float) -> FloatArray:
     return out
 
 
-def _second_order_step(c: float, tau: float, s: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(Phi(s), Gamma(s)) of ``c y'' + tau y' + y = u`` for a held input over ``s`` [s]:
-    shapes (k, 2, 2) and (k, 2); state ``[y, y']``."""
-    A = np.array([[0.0, 1.0], [-1.0 / c, -tau / c]])
-    M = np.zeros((len(s), 3, 3))
-    M[:, :2, :2] = A[None] * s[:, None, None]
-    M[:, 1, 2] = s / c
-    E = expm(M)
-    return E[:, :2, :2], E[:, :2, 2]
+def second_order_step(c: float, tau: float, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(Phi(s), Gamma(s)) of ``c y'' + tau y' + y = u`` (``c > 0``, ``tau >= 0``) for a held
+    input over each ``s`` [s]: shapes (k, 2, 2) and (k, 2); state ``[y, y']``.
+
+    Closed form of ``exp(A s)``, ``A = [[0, 1], [-1/c, -tau/c]]``: with ``mu = -tau / (2c)`` and
+    ``q = mu^2 - 1/c``, ``exp(A s) = e^(mu s) [C I + S (A - mu I)]``, ``C = cosh(sqrt(q) s)``
+    and ``S = sinh(sqrt(q) s) / sqrt(q)`` (cos and sin for ``q < 0``, ``S -> s`` as ``q -> 0``);
+    for a large ``sqrt(q) s`` the two real exponentials are formed directly, which cannot
+    overflow. ``Gamma = A^-1 (Phi - I) B``: ``[1 - Phi_00, Phi_01 / c]``.
+    """
+    s = np.asarray(s, dtype=float)
+    mu = -0.5 * tau / c
+    q = mu * mu - 1.0 / c
+    decay = np.exp(mu * s)
+    if q < 0.0:
+        w = math.sqrt(-q)
+        ec = decay * np.cos(w * s)
+        es = decay * s * np.sinc(w * s / math.pi)
+    else:
+        nu = math.sqrt(q)
+        x = nu * s
+        small = x < 1.0
+        xs = np.where(small, x, 0.0)
+        shc = np.divide(np.sinh(xs), xs, out=np.ones_like(xs), where=xs > 0.0)
+        fast, slow = np.exp((mu - nu) * s), np.exp((mu + nu) * s)
+        ec = np.where(small, decay * np.cosh(xs), 0.5 * (slow + fast))
+        es = np.where(small, decay * s * shc, (slow - fast) / (2.0 * max(nu, 1e-300)))
+    k = 0.5 * tau / c
+    Phi = np.empty((len(s), 2, 2))
+    Phi[:, 0, 0] = ec + k * es
+    Phi[:, 0, 1] = es
+    Phi[:, 1, 0] = -es / c
+    Phi[:, 1, 1] = ec - k * es
+    Gam = np.column_stack([1.0 - Phi[:, 0, 0], es / c])
+    return Phi, Gam
 
 
 def simulate_axis(tr: Track, P: Params, axis: str) -> FloatArray:
@@ -256,12 +281,12 @@ def _second_order_free(
     response is linear in it."""
     n = len(y_meas)
     h = tr.h
-    Phi, Gam = _second_order_step(c2, tau, np.array([h]))
+    Phi, Gam = second_order_step(c2, tau, np.array([h]))
     F, g_h = Phi[0], Gam[0]
     g = ch.start[:, None] * g_h[None, :]
     if len(ch.step):
         uniq, inv = np.unique(np.round(ch.after, 9), return_inverse=True)
-        _, G_u = _second_order_step(c2, tau, uniq)
+        _, G_u = second_order_step(c2, tau, uniq)
         np.add.at(g, ch.step, ch.delta[:, None] * G_u[inv])
     tr_f = float(F[0, 0] + F[1, 1])
     det = float(F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0])
@@ -319,7 +344,7 @@ def _piecewise(
                 dt = t_at - t_prev
                 if dt > 0.0:
                     if c2 > 0.0:
-                        Phi, Gam = _second_order_step(c2, tau, np.array([dt]))
+                        Phi, Gam = second_order_step(c2, tau, np.array([dt]))
                         x = Phi[0] @ np.array([y, v]) + Gam[0] * tgt
                         y, v = float(x[0]), max(-rate, min(rate, float(x[1])))
                     else:

@@ -13,7 +13,9 @@ change indicator: its strongest line, that line's alias about the grid's Nyquist
 and their whole fractions are candidates, and the lowest that explains :data:`CONSISTENT` of
 the changes is taken (a clock whose period is less than twice a change's interval would
 explain any changes by chance and is not considered). The phase comes from the intersection
-of the intervals ``(t_i - h, t_i]``, widened by :data:`JITTER` for stamp jitter.
+of the intervals ``(t_i - h, t_i]``, widened by :data:`JITTER` for stamp jitter; a scan
+near the candidate finds the lattice, a linear program its period and phase exactly (those
+with the widest phase window).
 
 The reconstruction removes the *pattern* of the leads (on a 20 Hz clock held on a 50 Hz grid
 they alternate by 10 ms); their constant part is left at the grid convention (mean lead 0, as
@@ -44,6 +46,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import linprog
 
 from sysid.logs.stamps import CommandStamps, change_samples
 
@@ -131,6 +134,74 @@ def _phase_window(lo: FloatArray, w: FloatArray, T: float) -> tuple[float, float
     return (best + int(wide.sum())) / n, phase, float(widths.max())
 
 
+def _strongest_line(x: FloatArray, h: float, f_lo: float, f_hi: float, span: float) -> float:
+    """The frequency [Hz] in ``[f_lo, f_hi)`` at which the instants ``x`` [s] line up best: the
+    peak of their periodogram ``|sum exp(-2 pi i f x)|``, by an FFT of the instants binned at
+    ``h / 20`` (a phase error of at most ``pi / 40`` at the grid's Nyquist frequency), zero
+    padded to a frequency step of at most ``1 / (4 span)``."""
+    dt = h / 20.0
+    idx = np.round(x / dt).astype(np.int64)
+    idx -= int(idx.min())
+    m = 1 << math.ceil(math.log2(max(4.0 * span / dt, float(idx.max() + 1))))
+    power = np.abs(np.fft.rfft(np.bincount(idx, minlength=m).astype(float), n=m))
+    freqs = np.fft.rfftfreq(m, dt)
+    sel = (freqs >= f_lo) & (freqs < f_hi)
+    return float(freqs[sel][int(np.argmax(power[sel]))])
+
+
+def _best_period(
+    lo: FloatArray, w: FloatArray, fc: float, half: float
+) -> tuple[float, float, float, float]:
+    """(consistency, phase, width, period) of the best lattice with a frequency within
+    ``fc +- half`` [Hz]: a coarse scan, then a fine one around its best. A lattice off by
+    ``df`` drifts by ``span df / f`` periods over the log; the coarse step (``half / 25``)
+    drifts by 2 % of a period over it, well inside the few-ms slack a change's interval leaves,
+    so the peak is never stepped over."""
+
+    def scan(freqs: FloatArray) -> tuple[float, float, float, float]:
+        cand = [(*_phase_window(lo, w, 1.0 / f), 1.0 / f) for f in freqs]
+        return max(cand, key=lambda c: (c[0], c[2]))
+
+    coarse = np.linspace(fc - half, fc + half, 51)
+    step = float(coarse[1] - coarse[0])
+    f_best = 1.0 / scan(coarse)[3]
+    cons, phase, _, T = scan(np.linspace(f_best - step, f_best + step, 17))
+    return (cons, *_widest_lattice(lo, w, phase, T))
+
+
+def _widest_lattice(
+    lo: FloatArray, w: FloatArray, phase: float, T: float
+) -> tuple[float, float, float]:
+    """(phase, width, period) of the lattice with the widest phase window that keeps every
+    change the lattice ``phase + k T`` explains on its tick: the window's width
+    ``min_j (hi_j - k_j T) - max_j (lo_j - k_j T)`` is concave in ``T``, so a linear program
+    (variables ``T``, the window ``[a, b]``) finds the best period exactly, where a scan only
+    gets near it. Falls back to the given lattice when no change is explained."""
+    t0 = float(lo.min())
+    lo0 = lo - t0
+    k = np.ceil((lo0 - (phase - t0) % T) / T - 1e-9)
+    tick = (phase - t0) % T + k * T
+    on = (w < T) & (tick <= lo0 + w + 1e-9)
+    if on.sum() < 2:
+        return phase, 0.0, T
+    kj, lo_on, hi_on = k[on], lo0[on], lo0[on] + w[on]
+    ones, zeros = np.ones(len(kj)), np.zeros(len(kj))
+    # x = (T, a, b): maximise b - a; a + k T >= lo_j, b + k T <= hi_j
+    A = np.block([[-kj[:, None], -ones[:, None], zeros[:, None]],
+                  [kj[:, None], zeros[:, None], ones[:, None]]])  # fmt: skip
+    res = linprog(
+        c=[0.0, 1.0, -1.0],
+        A_ub=A,
+        b_ub=np.concatenate([-lo_on, hi_on]),
+        bounds=[(0.9 * T, 1.1 * T), (None, None), (None, None)],
+        method="highs",
+    )
+    if res.status != 0:
+        return phase, 0.0, T
+    T_lp, a, b = (float(x) for x in res.x)
+    return float(np.mod(0.5 * (a + b) + t0, T_lp)), b - a, T_lp
+
+
 def infer_timing(
     t: FloatArray, changed: NDArray[np.bool_], h: float, stamps: CommandStamps | None = None
 ) -> CommandTiming:
@@ -152,15 +223,9 @@ def infer_timing(
     if np.mean(gaps <= 1) > 0.5:  # the commands change at the grid rate: the grid is the clock
         return unresolved
     f_nyq = 0.5 / h
-    freqs = np.arange(2.0 / span, f_nyq, 0.25 / span)
-    x = hi - t[0]
-    power = np.empty(len(freqs))
-    for i0 in range(0, len(freqs), 256):  # chunks keep the matrix small
-        z = np.exp(-2j * math.pi * np.outer(freqs[i0 : i0 + 256], x)).sum(axis=1)
-        power[i0 : i0 + 256] = np.abs(z)
     # the strongest line and its alias; the clock may be either or a whole fraction of one
     # (a clock held on a grid shows harmonics and sub-harmonics of its frequency)
-    f0 = float(freqs[int(np.argmax(power))])
+    f0 = _strongest_line(hi - t[0], h, 2.0 / span, f_nyq, span)
     cands = sorted(
         {g / k for g in (f0, 2.0 * f_nyq - f0) for k in (1, 2, 3, 4) if g / k > 2.0 / span}
     )
@@ -169,9 +234,7 @@ def infer_timing(
     for fc in cands:  # the lower lattice first
         if width > 0.5 / fc:
             break  # a lattice this dense explains any changes by chance: not informative
-        fine = np.linspace(fc - 0.5 / span, fc + 0.5 / span, 201)
-        cand = [(*_phase_window(lo, w, 1.0 / ff), 1.0 / ff) for ff in fine]
-        cons, phase, pw, T = max(cand, key=lambda c: (c[0], c[2]))
+        cons, phase, pw, T = _best_period(lo, w, fc, 0.5 / span)
         if cons >= CONSISTENT:
             best = (cons, phase, pw, T)
             break
