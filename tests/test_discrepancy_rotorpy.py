@@ -84,7 +84,7 @@ def test_same_seed_same_flight() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(1800)  # a hang guard: about 5 min on an idle machine, 3x that under load
 def test_bank_subset_cli(tmp_path: Path) -> None:
     """The documented CI subset: seed 0 hiding ``mass`` and its clean control, 15 s flights,
     the vehicle identified afresh from 15 s flights (an empty cache), 2 workers. The clean
@@ -97,7 +97,7 @@ def test_bank_subset_cli(tmp_path: Path) -> None:
         "--effects", "mass", "--duration", "15", "--id-duration", "15",
         "--jobs", "2", "--json", str(out),
     ]  # fmt: skip
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=580, check=False)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1750, check=False)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "hidden \\ named" in res.stdout
     outcomes = json.loads(out.read_text())

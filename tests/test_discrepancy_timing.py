@@ -1,9 +1,11 @@
 """sysid.discrepancy.timing: the command timeline of held commands, and the replay using it.
 
-Known answers: a 20 Hz controller clock held on a 50 Hz log grid is recovered with its lead
-pattern; commands that change at the grid rate leave the timing unresolved (one sample); the
-replay with the reconstructed instants equals the exact response of a first-order loop driven
-at the controller's instants, the grid-held replay does not.
+Known answers: a 20 Hz controller clock held on a 50 Hz log grid is recovered with its leads
+(the pattern exactly, the constant part to half the phase window); commands that change at
+the grid rate leave the timing unresolved (one sample); the replay with the reconstructed
+instants equals the exact response of a first-order loop driven at the controller's
+instants, the grid-held replay does not; each log's clock is aligned to its attitude
+response within its window (sysid.discrepancy.clocks).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from hypothesis import strategies as st
 
 from companion.config import load_vehicle
 from companion.telemetry.flightlog import FlightLog
+from sysid.discrepancy.clocks import align_clocks
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare
 from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
@@ -50,12 +53,16 @@ def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> 
     changed = change_samples({"roll_cmd": u}, len(t))
     tm = infer_timing(t, changed, H)
     assert tm.kind == "lattice" and tm.period == pytest.approx(T_CTRL, rel=1e-4)
-    # the true lead of every change, less its mean (the constant part is not identifiable)
+    # the true lead of every change: its pattern exactly, its constant part to half the phase
+    # window, which is the grids' common divisor (10 ms)
     idx = np.flatnonzero(changed)
     k = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
     true = t[idx] - ticks[k]
-    np.testing.assert_allclose(tm.lead[idx], true - true.mean(), atol=1e-6)
-    assert tm.resolution == H  # a constant offset below one sample stays unresolved
+    err = tm.lead[idx] - true
+    assert np.ptp(err) < 1e-6
+    assert tm.window == pytest.approx(0.010, abs=1e-6)
+    assert abs(float(np.mean(err))) <= 0.5 * tm.window + 1e-9
+    assert tm.resolution == H  # a constant offset below one sample is not the vehicle's
 
 
 def _rows_with_jitter(
@@ -84,8 +91,11 @@ def test_the_clock_of_jittered_rows_is_recovered_from_their_stamps(phase: float,
     k = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
     true = t[idx] - ticks[k]  # one to two steps for a change the grid shows late
     assert np.mean(true >= H) > 0.05
-    err = tm.lead[idx] - (true - true.mean())
-    assert np.mean(np.abs(err - np.median(err)) < 1e-3) > 0.95  # a constant part is unresolved
+    err = tm.lead[idx] - true
+    assert np.mean(np.abs(err - np.median(err)) < 1e-3) > 0.95  # the pattern, to the jitter
+    # the constant part, to half the window; the stamps jitter up to 3 ms, 1 ms beyond the
+    # intervals' widening (timing.JITTER), and the period's drift over the log adds a little
+    assert abs(float(np.median(err))) <= 0.5 * tm.window + 1.5e-3
 
 
 def test_commands_changing_at_the_grid_rate_are_unresolved() -> None:
@@ -117,10 +127,10 @@ def _log(t: np.ndarray, roll: np.ndarray, roll_cmd: np.ndarray) -> FlightLog:
     return FlightLog(cols)
 
 
-def test_replay_with_reconstructed_instants_is_exact() -> None:
-    tau, k, delay = 0.07, 0.95, 0.08
-    t, u, ticks = _held(0.013, 1500, np.random.default_rng(3))
-    # exact response of tau y' + y = k u(t - delay), u switching at the ticks
+def _exact_response(
+    t: np.ndarray, u: np.ndarray, ticks: np.ndarray, tau: float, k: float, delay: float
+) -> np.ndarray:
+    """The exact response of ``tau y' + y = k u(t - delay)``, ``u`` switching at the ticks."""
     vals = u[np.searchsorted(t, ticks, side="left").clip(0, len(t) - 1)]
     y = np.zeros(len(t))
     for i in range(1, len(t)):
@@ -132,13 +142,22 @@ def test_replay_with_reconstructed_instants_is_exact() -> None:
             target = k * (vals[j] if j >= 0 else 0.0)
             yi = target + (yi - target) * math.exp(-(hi - lo) / tau)
         y[i] = yi
+    return y
+
+
+def test_replay_with_reconstructed_instants_is_exact() -> None:
+    tau, k, delay = 0.07, 0.95, 0.08
+    t, u, ticks = _held(0.013, 1500, np.random.default_rng(3))
+    y = _exact_response(t, u, ticks, tau, k, delay)
     log = _log(t, y, u)
-    # the constant part of the lead is taken at its mean (not identifiable): the replay's
-    # delay is the true one less that mean
+    # the constant part of the leads is known to the phase window: the replay's delay is the
+    # true one plus that part's error (what the analysis cannot tell from a vehicle's delay)
     idx = np.flatnonzero(np.diff(u, prepend=u[0]) != 0.0)
     k_tick = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
-    mean_lead = float(np.mean(t[idx] - ticks[k_tick]))
-    P = {"k_roll": k, "tau_roll": tau, "bias_roll": 0.0, "delay": delay - mean_lead,
+    inferred = prepare(LogInput("x", log), 0, PrepOptions(timing="infer", align=False))
+    offset = float(np.mean(inferred.timing.lead[idx] - (t[idx] - ticks[k_tick])))
+    assert abs(offset) <= 0.5 * inferred.timing.window + 1e-9
+    P = {"k_roll": k, "tau_roll": tau, "bias_roll": 0.0, "delay": delay + offset,
          "inv_rate": 0.0}  # fmt: skip
     err = {}
     for mode in ("infer", "grid"):
@@ -170,3 +189,28 @@ def test_a_logger_jitters_drops_and_repeats_rows_and_the_log_comes_back_on_its_g
     assert held <= set(np.round(cmd, 12).tolist())  # commands held, never interpolated
     with pytest.raises(ValueError, match="jitter"):
         LoggerTiming(jitter_s=0.01)
+
+
+def test_each_logs_clock_is_aligned_to_its_attitude_response_within_its_window() -> None:
+    """Two logs of one vehicle, clocks at other phases: each lattice's constant part is off by
+    its own amount (up to half its window); the alignment moves each log by its own error."""
+    tau, k, delay = 0.07, 0.95, 0.08
+    P = {"k_roll": k, "tau_roll": tau, "bias_roll": 0.0, "delay": delay, "inv_rate": 0.0}
+    tracks, errors = [], []
+    for i, phase in enumerate((0.004, 0.031)):
+        t, u, ticks = _held(phase, 1500, np.random.default_rng(10 + i))
+        log = _log(t, _exact_response(t, u, ticks, tau, k, delay), u)
+        tr = prepare(LogInput(f"log{i}", log), i, PrepOptions(timing="infer", align=False))
+        idx = np.flatnonzero(np.diff(u, prepend=u[0]) != 0.0)
+        k_tick = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+        errors.append(float(np.mean(tr.timing.lead[idx] - (t[idx] - ticks[k_tick]))))
+        tracks.append(tr)
+    assert abs(errors[0] - errors[1]) > 1e-3  # the logs are off by different amounts
+    ([first], [second]), moved = align_clocks(([tracks[0]], [tracks[1]]), P, ["roll"])
+    for tr, aligned, err in ((tracks[0], first, errors[0]), (tracks[1], second, errors[1])):
+        assert moved[tr.name] == pytest.approx(-err, abs=2e-4)
+        assert aligned.timing.lead == pytest.approx(tr.timing.lead + moved[tr.name])
+    # aligned, the replay is the exact response
+    sim = simulate_axis(second, P, "roll")
+    m = second.att_mask
+    assert float(np.sqrt(np.mean((sim[m] - second.cols["roll"][m]) ** 2))) < 1e-4

@@ -1,7 +1,7 @@
 """Bench: hide one effect in synthetic flights, ask diagnose to name it; the confusion matrix.
 
     python -m sysid.discrepancy.bank --seeds N [--k 1.0] [--jobs 2] [--effects NAME...]
-                                     [--no-clean] [--json FILE]
+                                     [--no-clean | --clean-only] [--json FILE]
 
 Seed ``s`` hides ``CAUSE_NAMES[s % 17]`` (so every cause gets the same share); its shape (axis,
 sign, position, ...) is drawn from physical ranges with ``np.random.default_rng(s)``, its
@@ -386,6 +386,20 @@ def confusion(outcomes: Sequence[Outcome]) -> str:
     return "\n".join(lines)
 
 
+def jobs_for(
+    seeds: int, first: int, effects: Sequence[str], clean: bool = True, hidden: bool = True
+) -> list[tuple[str, int]]:
+    """(effect, seed) of each case: seed ``s`` hides ``effects[s % len(effects)]``, and a
+    clean control per seed ("clean")."""
+    out: list[tuple[str, int]] = []
+    for s in range(first, first + seeds):
+        if hidden:
+            out.append((effects[s % len(effects)], s))
+        if clean:
+            out.append(("clean", s))
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sysid.discrepancy.bank", description=__doc__)
     p.add_argument("--seeds", type=int, default=32, help="number of seeds (cases per effect: N/17)")
@@ -393,16 +407,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--k", type=float, default=1.0, help="effect size in noise standard deviations")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--effects", nargs="+", default=None, choices=CAUSE_NAMES)
-    p.add_argument("--no-clean", action="store_true", help="skip the clean controls")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--no-clean", action="store_true", help="skip the clean controls")
+    which.add_argument(
+        "--clean-only", action="store_true", help="only the clean controls (the false alarms)"
+    )
     p.add_argument("--json", type=Path, default=None, help="write the outcomes here")
     p.add_argument("--source", choices=SOURCES, default="emulator", help="flights' source")
     args = p.parse_args(argv)
     effects = args.effects or list(CAUSE_NAMES)
-    jobs: list[tuple[str, int, float, Source]] = []
-    for s in range(args.first, args.first + args.seeds):
-        jobs.append((effects[s % len(effects)], s, args.k, args.source))
-        if not args.no_clean:
-            jobs.append(("clean", s, args.k, args.source))
+    todo = jobs_for(args.seeds, args.first, effects, not args.no_clean, not args.clean_only)
+    jobs = [(e, s, args.k, args.source) for e, s in todo]
     t0 = time.perf_counter()
     if args.jobs > 1:
         import multiprocessing as mp

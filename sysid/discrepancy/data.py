@@ -22,6 +22,7 @@ replaying closed-loop data open loop diverges.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -365,6 +366,12 @@ def prepare(inp: LogInput, index: int, opts: PrepOptions | None = None) -> Track
         defaulted=tuple(inp.defaulted),
         shift=shift,
     )
+
+
+def with_timing(tr: Track, timing: CommandTiming) -> Track:
+    """``tr`` with other command ``timing`` (the thrust's interval means follow it)."""
+    Tc = interval_mean(tr.t, tr.cols["thrust_cmd"], timing.lead)
+    return dataclasses.replace(tr, timing=timing, Tc=Tc)
 
 
 def prepare_all(

@@ -24,6 +24,7 @@ from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig, EmulatorConfig
 from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, GATES, Gates, file_updates
 from sysid.discrepancy.checks import ChannelCheck, check_channel, extension_hint, resolvable
+from sysid.discrepancy.clocks import align_clocks
 from sysid.discrepancy.data import (
     FloatArray,
     LogInput,
@@ -271,6 +272,9 @@ class _Run:
         P0 = nominal_params(v, self.effects)
         T = assess(self.train, self.validate, v.body.radius, v.thrust.U_ref)
         notes = list(T.notes)
+        (self.train, self.validate, self.holdout), clock = align_clocks(
+            (self.train, self.validate, self.holdout), P0, T.axes
+        )
         for tr in (*self.train, *self.validate, *self.holdout):
             if tr.shift:
                 how = "lag" if tr.shift > 0 else "lead"
@@ -284,6 +288,11 @@ class _Run:
         for tr in (*self.train, *self.validate, *self.holdout):
             if tr.timing.kind != "grid":
                 notes.append(f"log {tr.name}: {tr.timing.describe()}")
+            if tr.name in clock:
+                notes.append(
+                    f"log {tr.name}: command clock moved {1000 * clock[tr.name]:+.1f} ms within "
+                    f"its {1000 * tr.timing.window:.1f} ms phase window, to its attitude response"
+                )
         ctx = make_context(v, self.effects, self.train) if self.train else None
         tracks = {"train": self.train, "validate": self.validate, "holdout": self.holdout}
         if self.opts.causes is not None:

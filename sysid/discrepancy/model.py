@@ -48,7 +48,7 @@ from sysid.discrepancy.causes.thrust import ground_gain as ground_gain
 from sysid.discrepancy.causes.thrust import lag_interval_mean as lag_interval_mean
 from sysid.discrepancy.causes.wind import wind_acc as wind_acc
 from sysid.discrepancy.data import FloatArray, Track, thrust_axis, window_mean
-from sysid.discrepancy.timing import steps_of
+from sysid.discrepancy.timing import start_instants, steps_of
 
 Params = Mapping[str, float]
 
@@ -166,7 +166,7 @@ def _limited_step(y: float, target: float, dt: float, tau: float, rate: float) -
 def change_instants(tr: Track, delay: float) -> FloatArray:
     """When the command logged at each sample reaches the loop [s]: the reconstructed change
     instant (:mod:`.timing`) plus the transport delay. Non-decreasing."""
-    out: FloatArray = tr.t - tr.timing.lead + delay
+    out: FloatArray = start_instants(tr.t, tr.timing.lead) + delay
     return out
 
 

@@ -2,7 +2,8 @@
 
     python -m sysid.discrepancy.rotorpy_source --seeds N [--first S] [--k 1.0] [--jobs 2]
                                                [--duration 45] [--id-duration 45]
-                                               [--effects NAME...] [--no-clean] [--json FILE]
+                                               [--effects NAME...] [--no-clean | --clean-only]
+                                               [--json FILE]
 
 The truth is RotorPy's ``Multirotor`` (:mod:`.rotorpy_flight`: RotorPy's Hummingbird behind
 our command abstraction, 20 Hz controller at a random phase, real-log timing through
@@ -70,7 +71,15 @@ import numpy as np
 
 from companion.config import AttitudeParams, BodyParams, ThrustParams, VehicleParams, load_vehicle
 from companion.telemetry.flightlog import FlightLog
-from sysid.discrepancy.bank import CHANNEL_OF, Case, Outcome, confusion, effect_size, score
+from sysid.discrepancy.bank import (
+    CHANNEL_OF,
+    Case,
+    Outcome,
+    confusion,
+    effect_size,
+    jobs_for,
+    score,
+)
 from sysid.discrepancy.causes.wind import draw_fan, fan_field
 from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
@@ -109,7 +118,7 @@ ID_ROUNDS = 3
 CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
-SOURCE_VERSION = "1"  # part of the identified vehicle's cache key
+SOURCE_VERSION = "2"  # part of the identified vehicle's cache key
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
@@ -468,17 +477,6 @@ def _run(args: tuple[str, int, VehicleParams, float, float]) -> tuple[Outcome, f
     return o, time.perf_counter() - t0
 
 
-def jobs_for(seeds: int, first: int, effects: Sequence[str], clean: bool) -> list[tuple[str, int]]:
-    """(effect, seed) of each case: seed ``s`` hides ``effects[s % len(effects)]``, and a
-    clean control per seed."""
-    out: list[tuple[str, int]] = []
-    for s in range(first, first + seeds):
-        out.append((effects[s % len(effects)], s))
-        if clean:
-            out.append(("clean", s))
-    return out
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m sysid.discrepancy.rotorpy_source",
@@ -494,7 +492,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--id-duration", type=float, default=45.0, help="identification flights' duration [s]"
     )
     p.add_argument("--effects", nargs="+", default=None, choices=EFFECTS)
-    p.add_argument("--no-clean", action="store_true", help="skip the clean controls")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--no-clean", action="store_true", help="skip the clean controls")
+    which.add_argument(
+        "--clean-only", action="store_true", help="only the clean controls (the false alarms)"
+    )
     p.add_argument("--json", type=Path, default=None, help="write the outcomes here")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
@@ -505,7 +507,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"# vehicle file (identified from clean RotorPy flights): {vehicle}", flush=True)
     todo = [
         (e, s, vehicle, args.k, args.duration)
-        for e, s in jobs_for(args.seeds, args.first, args.effects or EFFECTS, not args.no_clean)
+        for e, s in jobs_for(
+            args.seeds, args.first, args.effects or EFFECTS, not args.no_clean, not args.clean_only
+        )
     ]
     outcomes: list[Outcome] = []
     walls: list[float] = []

@@ -17,16 +17,21 @@ of the intervals ``(t_i - h, t_i]``, widened by :data:`JITTER` for stamp jitter;
 near the candidate finds the lattice, a linear program its period and phase exactly (those
 with the widest phase window).
 
-The reconstruction removes the *pattern* of the leads (on a 20 Hz clock held on a 50 Hz grid
-they alternate by 10 ms); their constant part is left at the grid convention (mean lead 0, as
-identification assumes), because the data cannot fix it: the phase interval is as wide as the
-grid's common divisor with the clock, and the link between the controller and the vehicle
-adds a latency no log shows. A constant timing offset of up to one sample is therefore
-indistinguishable from a delay of the vehicle: the commands' **timing resolution** is the log
-step ``h``, and no timing parameter (a delay, a lag) that differs from the simulation's by
-less is reported as a property of the vehicle. When no clock explains the changes (they
-change at every grid instant, or jittered stamps move them by a sample), the leads are 0 and
-the resolution is ``h`` as well.
+The reconstruction gives each change its tick, so the leads are the ticks' distance to the
+grid instants, pattern and constant part (on a 20 Hz clock held on a 50 Hz grid they
+alternate by 10 ms; their mean depends on the clock's phase, 5 to 25 ms in the bank's logs,
+and differs from log to log). The pattern is exact; the constant part is known to the phase
+window (the grid's common divisor with the clock, 10 ms there: the phase is taken at its
+middle). Removing the mean instead (the grid convention) would leave every log with its own
+timing offset, as large as its mean lead, against a vehicle whose delay is counted from the
+command's instant. The link between the controller and the vehicle adds a latency no log
+shows, and a vehicle file identified on the grid (:mod:`sysid.identify`, whole-sample delays)
+counts its delay from the logged instants. A constant timing offset of up to one sample is
+therefore indistinguishable from a delay of the vehicle: the commands' **timing resolution**
+is the log step ``h``, and no timing parameter (a delay, a lag) that differs from the
+simulation's by less is reported as a property of the vehicle. When no clock explains the
+changes (they change at every grid instant, or jittered stamps move them by a sample), the
+leads are 0 (the logged instants) and the resolution is ``h`` as well.
 
 When the log's own rows are known (:class:`~sysid.logs.stamps.CommandStamps`: a CSV read
 before resampling), each change is matched by its rows' interval ``(before, after]`` instead
@@ -40,6 +45,7 @@ its commands at the log's instants) has lead 0 and resolution 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -48,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linprog
 
+from companion.telemetry.flightlog import TIME_TOL_S
 from sysid.logs.stamps import CommandStamps, change_samples
 
 FloatArray = NDArray[np.float64]
@@ -72,9 +79,12 @@ class CommandTiming:
     ``kind``: "grid" (stamped on the grid), "lattice" (a controller clock was inferred),
     "unresolved" (changes at the grid rate, lead unknown in ``[0, h)``); ``period`` [s] of the
     controller clock (``h`` unless a lattice was found); ``lead`` [s] per sample: how long
-    before ``t_i`` the command held at ``t_i`` began, less the mean over the changes (0 where
-    it did not change; within ``(-h, h)``); ``resolution`` [s]: the uncertainty of a constant
-    part of the lead; ``consistency``: share of the changes the lattice explains.
+    before ``t_i`` the command held at ``t_i`` began (0 where it did not change; a change the
+    grid shows late, its row dropped or stamped after the grid instant, leads by more than
+    ``h``); ``resolution``
+    [s]: the uncertainty of a constant part of the lead; ``consistency``: share of the
+    changes the lattice explains; ``window`` [s]: the width of the lattice's phase window (how
+    far its phase, and so every lead, may be off together; 0 off a lattice).
     """
 
     kind: TimingKind
@@ -82,6 +92,11 @@ class CommandTiming:
     lead: FloatArray
     resolution: float
     consistency: float = 1.0
+    window: float = 0.0
+
+    def shifted(self, offset: float) -> CommandTiming:
+        """The same timing with every command ``offset`` [s] earlier (a lead ``offset`` longer)."""
+        return dataclasses.replace(self, lead=self.lead + offset)
 
     @property
     def change_uncertainty(self) -> float:
@@ -97,8 +112,8 @@ class CommandTiming:
             return (
                 f"commands change on a {1.0 / self.period:.2f} Hz controller clock, held on the "
                 f"log grid: change instants reconstructed ({100 * self.consistency:.1f} % of "
-                f"the changes on the clock; their constant part is unknown): timing resolution "
-                f"{1000 * self.resolution:.1f} ms"
+                f"the changes on the clock, their constant part to the phase window): timing "
+                f"resolution {1000 * self.resolution:.1f} ms"
             )
         return (
             "no controller clock explains the commands' changes (they change at the log rate, "
@@ -213,8 +228,10 @@ def infer_timing(
     eps = JITTER * h
     if stamps is not None and len(stamps):
         lo, w = stamps.before - eps, stamps.after - stamps.before + 2.0 * eps
+        shown = stamps.after  # the row that first holds the new value
     else:  # the grid's intervals, of one step exactly (ties at the grid instants stay exact)
         lo, w = t[changed] - h, np.full(int(changed.sum()), h)
+        shown = t[changed]
     hi = lo + w
     if len(hi) < MIN_CHANGES:
         return unresolved
@@ -240,20 +257,21 @@ def infer_timing(
             break
     if best is None:
         return unresolved
-    cons, phase, _, T = best
-    # each grid change shows the latest change of the rows at or before it; its tick is the
-    # latest one by the end of that change's interval (a stamp's jitter allowed), on the
-    # lattice if inside the interval
+    cons, phase, window, T = best
+    # each grid change shows the latest change of the rows at or before it (the hold's own
+    # rule: a row stamped after the grid instant, by however little, is not held there); its
+    # tick is the latest one by the end of that change's interval (a stamp's jitter allowed),
+    # on the lattice if inside the interval. A change whose row was dropped, or stamped late,
+    # shows late on the grid and leads by more than a step
     tg = t[changed]
-    j = np.clip(np.searchsorted(hi, tg + eps, side="right") - 1, 0, len(hi) - 1)
+    j = np.clip(np.searchsorted(shown, tg + TIME_TOL_S, side="right") - 1, 0, len(hi) - 1)
     tick = phase + np.floor((hi[j] + eps - phase) / T + 1e-9) * T
     lead_c = tg - tick
-    on = (tick > lo[j] - eps) & (lead_c >= -eps) & (lead_c < 2.0 * h + eps)
-    lead_c[on] -= float(np.mean(lead_c[on]))
-    lead_c[~on] = 0.0
+    on = (tick > lo[j] - eps) & (lead_c >= -eps)
+    lead_c[~on] = float(np.mean(lead_c[on])) if on.any() else 0.0  # the typical lead
     lead = np.zeros(n)
     lead[changed] = lead_c
-    return CommandTiming("lattice", T, lead, h, cons)
+    return CommandTiming("lattice", T, lead, h, cons, window)
 
 
 def command_timing(
@@ -273,6 +291,16 @@ def command_timing(
     return infer_timing(t, change_samples(cols, n), h, stamps)
 
 
+def start_instants(t: FloatArray, lead: FloatArray) -> FloatArray:
+    """When the command held at each sample began [s], ``t - lead``, made non-decreasing: a
+    sample after which the command changes with a lead of more than one step (or an
+    unchanged sample, whose instant is its own) takes the later change's instant. Its command
+    equals the one before it, so the commands active at any time are unchanged, and the
+    instants can be searched."""
+    out: FloatArray = np.minimum.accumulate((t - lead)[::-1])[::-1]
+    return out
+
+
 def steps_of(t: FloatArray, e: FloatArray) -> NDArray[np.int64]:
     """The grid step ``i`` (``t_i < e <= t_{i+1}``) each instant ``e`` falls in (-1 before)."""
     out: NDArray[np.int64] = np.searchsorted(t, e, side="left") - 1
@@ -283,7 +311,7 @@ def interval_mean(t: FloatArray, u: FloatArray, lead: FloatArray) -> FloatArray:
     """Mean over each interval ``[t_i, t_{i+1})`` (length ``n - 1``) of a held command whose
     value logged at ``t_j`` began at ``t_j - lead_j``."""
     n = len(u)
-    e = t - lead
+    e = start_instants(t, lead)
     act = np.clip(np.searchsorted(e, t[:-1], side="right") - 1, 0, n - 1)
     out: FloatArray = u[act].astype(np.float64)
     du = np.diff(u, prepend=u[0])
