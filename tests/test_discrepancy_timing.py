@@ -62,7 +62,7 @@ def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> 
     assert np.ptp(err) < 1e-6
     assert tm.window == pytest.approx(0.010, abs=1e-6)
     assert abs(float(np.mean(err))) <= 0.5 * tm.window + 1e-9
-    assert tm.resolution == H  # a constant offset below one sample is not the vehicle's
+    assert tm.resolution == pytest.approx(tm.window)  # an offset within it is not the vehicle's
 
 
 def _rows_with_jitter(

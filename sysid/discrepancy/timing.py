@@ -24,14 +24,15 @@ and differs from log to log). The pattern is exact; the constant part is known t
 window (the grid's common divisor with the clock, 10 ms there: the phase is taken at its
 middle). Removing the mean instead (the grid convention) would leave every log with its own
 timing offset, as large as its mean lead, against a vehicle whose delay is counted from the
-command's instant. The link between the controller and the vehicle adds a latency no log
-shows, and a vehicle file identified on the grid (:mod:`sysid.identify`, whole-sample delays)
-counts its delay from the logged instants. A constant timing offset of up to one sample is
-therefore indistinguishable from a delay of the vehicle: the commands' **timing resolution**
-is the log step ``h``, and no timing parameter (a delay, a lag) that differs from the
-simulation's by less is reported as a property of the vehicle. When no clock explains the
-changes (they change at every grid instant, or jittered stamps move them by a sample), the
-leads are 0 (the logged instants) and the resolution is ``h`` as well.
+command's instant. Within the window a constant timing offset of the log is indistinguishable
+from a delay of the vehicle (:mod:`.clocks` aligns each log inside it): the commands' **timing
+resolution** on a lattice is the window's width, and no timing parameter (a delay, a lag)
+that differs from the simulation's by less is reported as a property of the vehicle. When no
+clock explains the changes (they change at every grid instant, or jittered stamps move them
+by a sample), the leads are 0 (the logged instants) and the resolution is the log step ``h``:
+the link between the controller and the vehicle adds a latency no log shows, and a vehicle
+file identified on the grid (:mod:`sysid.identify`, whole-sample delays) counts its delay from
+the logged instants.
 
 When the log's own rows are known (:class:`~sysid.logs.stamps.CommandStamps`: a CSV read
 before resampling), each change is matched by its rows' interval ``(before, after]`` instead
@@ -271,7 +272,7 @@ def infer_timing(
     lead_c[~on] = float(np.mean(lead_c[on])) if on.any() else 0.0  # the typical lead
     lead = np.zeros(n)
     lead[changed] = lead_c
-    return CommandTiming("lattice", T, lead, h, cons, window)
+    return CommandTiming("lattice", T, lead, max(window, 2.0 * eps), cons, window)
 
 
 def command_timing(
