@@ -5,11 +5,13 @@ Known answers: a 20 Hz controller clock held on a 50 Hz log grid is recovered wi
 the grid rate leave the timing unresolved (one sample); the replay with the reconstructed
 instants equals the exact response of a first-order loop driven at the controller's
 instants, the grid-held replay does not; each log's clock is aligned to its attitude
-response within its window (sysid.discrepancy.clocks).
+response within its window (sysid.discrepancy.clocks); the attitude model refitted on the
+timeline recovers the truth (sysid.discrepancy.timeline_fit).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from pathlib import Path
@@ -26,6 +28,7 @@ from sysid.discrepancy.data import LogInput, PrepOptions, prepare
 from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
+from sysid.discrepancy.timeline_fit import fit_attitude_on_timeline
 from sysid.discrepancy.timing import change_samples, command_timing, infer_timing, interval_mean
 from sysid.logs.stamps import command_stamps
 
@@ -214,3 +217,25 @@ def test_each_logs_clock_is_aligned_to_its_attitude_response_within_its_window()
     sim = simulate_axis(second, P, "roll")
     m = second.att_mask
     assert float(np.sqrt(np.mean((sim[m] - second.cols["roll"][m]) ** 2))) < 1e-4
+
+
+def test_the_attitude_model_is_refitted_on_the_command_timeline() -> None:
+    """Grid-held 20 Hz commands driving tau y' + y = k u(t - delay): the refit on the
+    reconstructed instants recovers k, tau and the delay from a file that had them wrong."""
+    tau, k, delay = 0.07, 0.95, 0.08
+    logs = []
+    for i, phase in enumerate((0.007, 0.029)):
+        t, u, ticks = _held(phase, 1500, np.random.default_rng(20 + i))
+        logs.append(LogInput(f"log{i}", _log(t, _exact_response(t, u, ticks, tau, k, delay), u)))
+    vehicle = load_vehicle(Path(__file__).resolve().parents[1] / "config/vehicle" / VEH)
+    wrong = dataclasses.replace(
+        vehicle,
+        attitude=dataclasses.replace(vehicle.attitude, k_roll=1.2, tau_roll=0.12, delay=0.04),
+    )
+    att = fit_attitude_on_timeline(wrong, logs).attitude
+    # each log's clock is known to half its 10 ms window, each off by its own amount: the
+    # common delay takes their mean, what differs between them bends k and tau a little
+    assert att.k_roll == pytest.approx(k, rel=5e-3)
+    assert att.tau_roll == pytest.approx(tau, rel=5e-2)
+    assert att.delay == pytest.approx(delay, abs=5e-3)
+    assert (att.k_pitch, att.tau_pitch) == (vehicle.attitude.k_pitch, vehicle.attitude.tau_pitch)

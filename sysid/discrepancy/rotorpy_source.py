@@ -95,6 +95,7 @@ from sysid.discrepancy.rotorpy_flight import (
     nominal_truth,
 )
 from sysid.discrepancy.synth import FlightSpec
+from sysid.discrepancy.timeline_fit import fit_attitude_on_timeline
 from sysid.identify import FitOptions, identify
 from windnav_config import config_path
 
@@ -118,7 +119,7 @@ ID_ROUNDS = 3
 CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
-SOURCE_VERSION = "2"  # part of the identified vehicle's cache key
+SOURCE_VERSION = "3"  # part of the identified vehicle's cache key
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
@@ -230,7 +231,8 @@ def identify_vehicle(
 ) -> tuple[VehicleParams, list[str]]:
     """Identify the vehicle file from clean flights of ``truth`` (module docstring): the prior
     (:func:`prior_vehicle`), ``sysid.identify`` on excitation flights (attitude) and hover with
-    weights (thrust map), then the discrepancy analysis' base-parameter refit on the excitation
+    weights (thrust map), the attitude refitted on the command timeline
+    (:mod:`.timeline_fit`), then the discrepancy analysis' base-parameter refit on the excitation
     flights (:func:`.extend.vehicle_params_of`) until it finds nothing. Returns the vehicle and
     the notes of each step."""
     notes: list[str] = []
@@ -246,6 +248,8 @@ def identify_vehicle(
     vehicle = ident.vehicle
     notes.append(f"sysid.identify: {vehicle}; not identified {dict(ident.not_identified)}")
     notes += [f"  {n}" for n in ident.notes]
+    vehicle = fit_attitude_on_timeline(vehicle, logs["train"])
+    notes.append(f"attitude on the command timeline: {vehicle.attitude}")
     for r in range(ID_ROUNDS):
         d = diagnose(vehicle, logs["train"], logs["validate"], options=DiagnoseOptions(seed=r))
         notes.append(f"diagnose round {r}: {d.verdict} {[f.effect for f in d.findings]}")
