@@ -8,7 +8,7 @@
 The truth is RotorPy's ``Multirotor`` (:mod:`.rotorpy_flight`: RotorPy's Hummingbird behind
 our command abstraction, 20 Hz controller at a random phase, real-log timing through
 :func:`.logtiming.degrade`). The vehicle file the diagnosis gets is **identified** from clean
-RotorPy flights with our own tools (:func:`identified_vehicle`), never typed from RotorPy's
+RotorPy flights with our own tools (:func:`identified_simulation`), never typed from RotorPy's
 constants: a hover trim gives the prior's thrust map, ``sysid.identify`` the attitude and
 thrust models from excitation flights, and the discrepancy analysis' own refit on those
 flights the rest (its updated vehicle, until it finds nothing or :data:`ID_ROUNDS` rounds).
@@ -71,6 +71,8 @@ import numpy as np
 
 from companion.config import AttitudeParams, BodyParams, ThrustParams, VehicleParams, load_vehicle
 from companion.telemetry.flightlog import FlightLog
+from sim_autopilot.config import EmulatorConfig, load_emulator
+from sim_autopilot.physics.effects import enabled_effects
 from sysid.discrepancy.bank import (
     CHANNEL_OF,
     Case,
@@ -80,10 +82,11 @@ from sysid.discrepancy.bank import (
     jobs_for,
     score,
 )
+from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.causes.wind import draw_fan, fan_field
 from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
-from sysid.discrepancy.extend import vehicle_params_of
+from sysid.discrepancy.extend import emulator_toml, vehicle_params_of
 from sysid.discrepancy.logtiming import degrade
 from sysid.discrepancy.rotorpy_flight import (
     NOISE,
@@ -119,7 +122,7 @@ ID_ROUNDS = 3
 CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
-SOURCE_VERSION = "3"  # part of the identified vehicle's cache key
+SOURCE_VERSION = "4"  # part of the identified vehicle's cache key
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
@@ -228,13 +231,15 @@ def hover_logs(
 
 def identify_vehicle(
     truth: RotorpyTruth, mass: float, duration: float = 45.0
-) -> tuple[VehicleParams, list[str]]:
+) -> tuple[VehicleParams, str | None, list[str]]:
     """Identify the vehicle file from clean flights of ``truth`` (module docstring): the prior
     (:func:`prior_vehicle`), ``sysid.identify`` on excitation flights (attitude) and hover with
     weights (thrust map), the attitude refitted on the command timeline
     (:mod:`.timeline_fit`), then the discrepancy analysis' base-parameter refit on the excitation
-    flights (:func:`.extend.vehicle_params_of`) until it finds nothing. Returns the vehicle and
-    the notes of each step."""
+    flights (:func:`.extend.vehicle_params_of`), the effects a vehicle file cannot hold (a
+    thrust lag: RotorPy's motors) written into an emulator file (:func:`.extend.emulator_toml`),
+    until it finds nothing. Returns the vehicle, that emulator file's text (None when no such
+    effect was found) and the notes of each step."""
     notes: list[str] = []
     prior = prior_vehicle(truth, mass)
     notes.append(f"prior: hover trim a_T {prior.thrust.a_T:.5f}, mass {mass} kg (weighed)")
@@ -250,15 +255,36 @@ def identify_vehicle(
     notes += [f"  {n}" for n in ident.notes]
     vehicle = fit_attitude_on_timeline(vehicle, logs["train"])
     notes.append(f"attitude on the command timeline: {vehicle.attitude}")
+    emulator_text: str | None = None
     for r in range(ID_ROUNDS):
-        d = diagnose(vehicle, logs["train"], logs["validate"], options=DiagnoseOptions(seed=r))
+        emulator = None if emulator_text is None else emulator_of(emulator_text)
+        d = diagnose(
+            vehicle, logs["train"], logs["validate"], emulator=emulator,
+            options=DiagnoseOptions(seed=r),
+        )  # fmt: skip
         notes.append(f"diagnose round {r}: {d.verdict} {[f.effect for f in d.findings]}")
         updated = vehicle_params_of(d)
-        if updated == vehicle:
+        structural = [f.effect for f in d.findings if CATALOG[f.effect].vehicle_file is None]
+        if updated == vehicle and not structural:
             break
         vehicle = updated
         notes.append(f"  updated: {vehicle}")
-    return vehicle, notes
+        if structural:
+            emulator_text = emulator_toml(d, emulator, WIND_NONE)
+            notes.append(f"  emulator effects: {structural}")
+    return vehicle, emulator_text, notes
+
+
+WIND_NONE = "wind_none.toml"
+
+
+def emulator_of(text: str) -> EmulatorConfig:
+    """The emulator file ``text`` (its wind: none) as a configuration."""
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / WIND_NONE).write_text('kind = "none"\n')
+        path = Path(tmp) / "emulator.toml"
+        path.write_text(text)
+        return load_emulator(path)
 
 
 def _cache_file(duration: float) -> Path:
@@ -269,25 +295,31 @@ def _cache_file(duration: float) -> Path:
     return root / f"rotorpy_vehicle_{key}.json"
 
 
-def identified_vehicle(duration: float = 45.0) -> VehicleParams:
-    """The vehicle file identified on the nominal RotorPy vehicle from flights of ``duration``
-    [s] (:func:`identify_vehicle`), cached on disk (``$XDG_CACHE_HOME/windnav``, keyed by
-    RotorPy's parameters and the duration)."""
+def identified_simulation(
+    duration: float = 45.0,
+) -> tuple[VehicleParams, EmulatorConfig | None]:
+    """The simulation identified on the nominal RotorPy vehicle from flights of ``duration``
+    [s] (:func:`identify_vehicle`): the vehicle file and the emulator file of the effects it
+    cannot hold (None when there are none), cached on disk (``$XDG_CACHE_HOME/windnav``,
+    keyed by RotorPy's parameters, the duration and :data:`SOURCE_VERSION`)."""
     path = _cache_file(duration)
     if path.exists():
         d = json.loads(path.read_text())
-        return VehicleParams(
+        vehicle = VehicleParams(
             AttitudeParams(**d["attitude"]), ThrustParams(**d["thrust"]), BodyParams(**d["body"])
         )
-    truth = nominal_truth()
-    vehicle, notes = identify_vehicle(truth, float(truth.body["mass"]), duration)
-    for n in notes:
-        logger.info("%s", n)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(dataclasses.asdict(vehicle) | {"notes": notes}, indent=1))
-    tmp.replace(path)
-    return vehicle
+        text = d["emulator_toml"]
+    else:
+        truth = nominal_truth()
+        vehicle, text, notes = identify_vehicle(truth, float(truth.body["mass"]), duration)
+        for n in notes:
+            logger.info("%s", n)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        record = dataclasses.asdict(vehicle) | {"emulator_toml": text, "notes": notes}
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(path)
+    return vehicle, None if text is None else emulator_of(text)
 
 
 # --- hidden effects ------------------------------------------------------------------------
@@ -465,17 +497,27 @@ def make_case(
 
 
 def run_case(
-    effect: str, seed: int, vehicle: VehicleParams, k: float = 1.0, duration: float = 45.0
+    effect: str,
+    seed: int,
+    vehicle: VehicleParams,
+    k: float = 1.0,
+    duration: float = 45.0,
+    emulator: EmulatorConfig | None = None,
 ) -> Outcome:
-    """Make, diagnose (command timing inferred, as for any real log) and score one case."""
+    """Make, diagnose against the identified simulation (``vehicle`` and the ``emulator``
+    effects; command timing inferred, as for any real log) and score one case."""
     case = make_case(effect, seed, vehicle, k, duration)
     t0 = time.perf_counter()
     opts = DiagnoseOptions(seed=seed, prep=PrepOptions(timing="infer"))
-    d = diagnose(vehicle, case.train, case.validate, holdout=case.holdout, options=opts)
+    d = diagnose(
+        vehicle, case.train, case.validate, emulator=emulator, holdout=case.holdout, options=opts
+    )
     return score(case, d, time.perf_counter() - t0)
 
 
-def _run(args: tuple[str, int, VehicleParams, float, float]) -> tuple[Outcome, float]:
+def _run(
+    args: tuple[str, int, VehicleParams, float, float, EmulatorConfig | None],
+) -> tuple[Outcome, float]:
     t0 = time.perf_counter()
     o = run_case(*args)
     return o, time.perf_counter() - t0
@@ -507,10 +549,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in ("sysid.discrepancy.diagnose", "sysid.discrepancy.selection", "sysid.identify"):
         logging.getLogger(name).setLevel(logging.WARNING)
     t0 = time.perf_counter()
-    vehicle = identified_vehicle(args.id_duration)
+    vehicle, emulator = identified_simulation(args.id_duration)
     print(f"# vehicle file (identified from clean RotorPy flights): {vehicle}", flush=True)
+    if emulator is not None:
+        on = {n: getattr(emulator.effects, n) for n in enabled_effects(emulator.effects)}
+        print(f"# emulator effects (identified likewise): {on}", flush=True)
     todo = [
-        (e, s, vehicle, args.k, args.duration)
+        (e, s, vehicle, args.k, args.duration, emulator)
         for e, s in jobs_for(
             args.seeds, args.first, args.effects or EFFECTS, not args.no_clean, not args.clean_only
         )
