@@ -17,22 +17,16 @@ grid, or unresolved) are left as they are.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 
-import numpy as np
 from scipy.optimize import minimize_scalar
 
 from sysid.discrepancy.data import Track, with_timing
-from sysid.discrepancy.model import simulate_axis
+from sysid.discrepancy.model import attitude_residuals
 
 XTOL_S = 1e-4
 """Tolerance [s] of each log's offset."""
-
-
-def attitude_sse(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> float:
-    """Sum of squared attitude residuals [rad^2] of ``tr`` on ``axes`` with parameters ``P``."""
-    m = tr.att_mask
-    return float(sum(np.sum((tr.cols[a][m] - simulate_axis(tr, P, a)[m]) ** 2) for a in axes))
 
 
 def clock_offset(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> float:
@@ -41,12 +35,12 @@ def clock_offset(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> floa
     half = 0.5 * tr.timing.window
     if tr.timing.kind != "lattice" or half <= 0.0 or not axes or not tr.att_mask.any():
         return 0.0
-    res = minimize_scalar(
-        lambda c: attitude_sse(with_timing(tr, tr.timing.shifted(c)), P, axes),
-        bounds=(-half, half),
-        method="bounded",
-        options={"xatol": XTOL_S},
-    )
+
+    def sse(c: float) -> float:  # the attitude replay only: the thrust means need not follow
+        e = attitude_residuals(dataclasses.replace(tr, timing=tr.timing.shifted(c)), P, axes)
+        return float(e @ e)
+
+    res = minimize_scalar(sse, bounds=(-half, half), method="bounded", options={"xatol": XTOL_S})
     return float(res.x)
 
 

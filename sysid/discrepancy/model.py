@@ -31,7 +31,7 @@ their null values, their values in an emulator file and the constants they fix.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -353,6 +353,14 @@ def _piecewise(
                 t_prev = t_at
             seg.append(y)
         out[i0:i1] = seg
+    return out
+
+
+def attitude_residuals(tr: Track, P: Params, axes: Sequence[str]) -> FloatArray:
+    """Measured minus replayed attitude [rad] on the track's attitude samples, ``axes`` in
+    turn."""
+    m = tr.att_mask
+    out: FloatArray = np.concatenate([(tr.cols[a] - simulate_axis(tr, P, a))[m] for a in axes])
     return out
 
 

@@ -256,8 +256,8 @@ def identify_vehicle(
     vehicle = fit_attitude_on_timeline(vehicle, logs["train"])
     notes.append(f"attitude on the command timeline: {vehicle.attitude}")
     emulator_text: str | None = None
+    emulator: EmulatorConfig | None = None
     for r in range(ID_ROUNDS):
-        emulator = None if emulator_text is None else emulator_of(emulator_text)
         d = diagnose(
             vehicle, logs["train"], logs["validate"], emulator=emulator,
             options=DiagnoseOptions(seed=r),
@@ -271,6 +271,7 @@ def identify_vehicle(
         notes.append(f"  updated: {vehicle}")
         if structural:
             emulator_text = emulator_toml(d, emulator, WIND_NONE)
+            emulator = emulator_of(emulator_text)
             notes.append(f"  emulator effects: {structural}")
     return vehicle, emulator_text, notes
 

@@ -20,7 +20,7 @@ from scipy.optimize import least_squares
 
 from companion.config import VehicleParams
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare_all
-from sysid.discrepancy.model import AXES, nominal_params, simulate_axis
+from sysid.discrepancy.model import AXES, attitude_residuals, nominal_params
 
 MAX_DELAY_S = 0.3
 """Upper bound [s] of the delay fitted."""
@@ -43,8 +43,7 @@ def fit_attitude_on_timeline(vehicle: VehicleParams, logs: Sequence[LogInput]) -
 
     def residuals(x: np.ndarray) -> np.ndarray:
         P = {**P0, **dict(zip(keys, x.tolist(), strict=True))}
-        parts = [(tr.cols[a] - simulate_axis(tr, P, a))[tr.att_mask] for tr in tracks for a in axes]
-        return np.concatenate(parts)
+        return np.concatenate([attitude_residuals(tr, P, axes) for tr in tracks])
 
     # the vehicle file's ranges (k 0.3-2, tau 0.005-1 s)
     lo = np.array([0.3, 0.005] * len(axes) + [0.0])
