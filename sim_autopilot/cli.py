@@ -8,7 +8,9 @@
         [--stats-json stats.json]
 
 Port 0 picks a free port; one readiness line ``listening udpin://HOST:PORT`` is printed on
-stdout once the socket is bound. Ctrl-C (SIGINT) or SIGTERM stops cleanly with exit code 0.
+stdout once the socket is bound. Ctrl-C (SIGINT) or SIGTERM stops cleanly with exit code 0,
+whatever signal mask the process inherited (a Ray worker, for one, starts its children with
+SIGINT blocked: the stop request would wait for a kill).
 ``--stats-json`` writes the link counters at exit (frames accepted, rejected by reason, link
 faults, signing); the signing key never appears in any output.
 """
@@ -223,6 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     emulator: Emulator | None = None
     try:
         if recorder is not None:

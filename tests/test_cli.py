@@ -117,6 +117,28 @@ def test_sim_autopilot_readiness_line_and_clean_stop() -> None:
     assert proc.wait(timeout=10) == 0
 
 
+def _block_sigint() -> None:
+    """``preexec_fn``: SIGINT blocked, as a Ray worker starts its children."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+
+def test_sim_autopilot_stops_on_sigint_inherited_blocked() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_autopilot", "--listen", "udpin://127.0.0.1:0"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+        preexec_fn=_block_sigint,
+    )
+    assert proc.stdout is not None
+    assert proc.stdout.readline().startswith("listening udpin://")
+    proc.send_signal(signal.SIGINT)
+    try:
+        assert proc.wait(timeout=60) == 0
+    finally:
+        proc.kill()
+
+
 def test_sim_autopilot_bad_emulator_file(tmp_path: Path) -> None:
     bad = tmp_path / "emu.toml"
     text = (ROOT / "config" / "emulator" / "default.toml").read_text()
