@@ -80,6 +80,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--config",
+        "--vehicle",
+        dest="config",
         type=Path,
         default=None,
         help="vehicle TOML file, the companion's nominal model "
@@ -120,10 +122,13 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description=__doc__.split("\n")[0])
+    # no abbreviated flags: "--vehicle" would otherwise have been taken as "--vehicle-name"
+    parser = argparse.ArgumentParser(
+        prog="companion", description=__doc__.split("\n")[0], allow_abbrev=False
+    )
     add_config_dir_flag(parser)
     sub = parser.add_subparsers(dest="mode", required=True)
-    fly = sub.add_parser("fly", help="fly a reference path")
+    fly = sub.add_parser("fly", allow_abbrev=False, help="fly a reference path")
     _common(fly)
     fly.add_argument(
         "--controller",
@@ -161,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="mpcc: do not build the solver's compiled code (about 10x slower)",
     )
-    sysid = sub.add_parser("sysid", help="fly system-identification routines")
+    sysid = sub.add_parser("sysid", allow_abbrev=False, help="fly system-identification routines")
     _common(sysid)
     sysid.add_argument("--routine", choices=ROUTINES, required=True)
     sysid.add_argument("--out", type=Path, required=True, help="folder for the flight logs")
@@ -183,13 +188,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=list(DEFAULT_MASSES),
         help="added masses [kg] for hover-weights",
     )
-    explore = sub.add_parser("explore", help="fly the field and learn the wind map")
+    explore = sub.add_parser(
+        "explore", allow_abbrev=False, help="fly the field and learn the wind map"
+    )
     _common(explore)
     _explore_flags(explore)
-    train = sub.add_parser("train", help="train the wind map from flight logs")
+    train = sub.add_parser("train", allow_abbrev=False, help="train the wind map from flight logs")
     _common(train)
     _train_flags(train)
-    demo = sub.add_parser("demo", help="the whole mission against the bundled emulator")
+    demo = sub.add_parser(
+        "demo", allow_abbrev=False, help="the whole mission against the bundled emulator"
+    )
     demo.add_argument(
         "--out",
         type=Path,
@@ -208,9 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-progress", action="store_true")
     demo.add_argument("--json", type=Path, default=None, metavar="OUT")
     demo.add_argument("-v", "--verbose", action="store_true")
-    campaign = sub.add_parser("campaign", help="seeded GP-MPCC laps in parallel on Ray")
+    campaign = sub.add_parser(
+        "campaign", allow_abbrev=False, help="seeded GP-MPCC laps in parallel on Ray"
+    )
     campaign_mode.add_arguments(campaign)
-    rep = sub.add_parser("reproduce", help="regenerate the thesis' tables")
+    rep = sub.add_parser("reproduce", allow_abbrev=False, help="regenerate the thesis' tables")
     rep.add_argument("table", choices=TABLES)
     rep.add_argument("--out", type=Path, default=None)
     rep.add_argument("--seed", type=int, default=0)

@@ -80,6 +80,17 @@ def test_a_root_error_is_one_line_and_exit_2(
     assert capsys.readouterr().err == "companion fly: amplitude 40 deg: allowed 12..24 deg\n"
 
 
+def test_a_flag_is_never_abbreviated(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--vehicle-nam`` is refused, not taken for ``--vehicle-name``; ``--vehicle`` is the
+    vehicle file (as in ``companion campaign``), not an abbreviation of ``--vehicle-name``."""
+    parser = companion_cli.build_parser()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "--data", "a.mcap", "--model", "m.npz", "--vehicle-nam", "x"])
+    assert "unrecognized arguments: --vehicle-nam x" in capsys.readouterr().err
+    args = parser.parse_args(["train", "--data", "a.mcap", "--model", "m.npz", "--vehicle", "v"])
+    assert (args.config, args.vehicle_name) == (Path("v"), "sim")
+
+
 def test_emulator_bug_shows_its_traceback(monkeypatch: pytest.MonkeyPatch) -> None:
     def bug(path: object) -> object:
         raise KeyError("a programming error")
