@@ -33,15 +33,24 @@ def test_lap_seeds_depend_on_the_seed_only() -> None:
         lap_seeds(-1, 3)
 
 
-def _lap(entries: int, near: int, clear: float, contour: float, away: float) -> dict[str, Any]:
+def _lap(
+    entries: int,
+    near: int,
+    clear: float,
+    contour: float,
+    away: float,
+    lap_time: float = 15.0,
+    completed: bool = True,
+) -> dict[str, Any]:
     return {
+        "lap_completed": completed,
         "entry_steps": entries,
         "steps_near": near,
         "min_clearance_m": clear,
         "contour_rmse_m": contour,
         "contour_rmse_away_m": away,
         "prediction_rmse_m": 2 * contour,
-        "lap_time_s": 15.0,
+        "lap_time_s": lap_time,
     }
 
 
@@ -49,9 +58,11 @@ def test_summarise_counts_entries_and_rates() -> None:
     laps = [
         _lap(0, 100, 0.02, 0.2, 0.1),
         _lap(3, 100, -0.01, 0.3, 0.2),
-        _lap(0, 200, 0.05, 0.4, math.nan),
+        _lap(0, 200, 0.05, 0.4, math.nan, lap_time=167.8, completed=False),
     ]
     out = summarise(laps, wall_s=30.0, workers=2)
+    assert out["laps_completed"] == 2
+    assert out["lap_time_s"]["median"] == pytest.approx(15.0)  # the unfinished lap left out
     assert out["laps"] == 3 and out["laps_with_entry"] == 1
     assert out["entry_steps"] == 3 and out["steps_near"] == 400
     assert out["per_step_violation_rate"] == pytest.approx(3 / 400)

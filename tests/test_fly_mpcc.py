@@ -1,13 +1,19 @@
-"""Integration: the GP-MPCC flies a lap of the lemniscate around the obstacle in lockstep."""
+"""The GP-MPCC flies a lap of the lemniscate around the obstacle in lockstep; a lap that never
+reaches the end is reported unfinished."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.config import load_vehicle
+from companion.flight import mission
 from companion.modes.fly import FlyOptions, run_fly
+from companion.modes.laps import MpccLap, lap_time_limit_s
 from companion.modes.session import SessionOptions
 from companion.telemetry.mcap_reader import read_recording
 from tests.paths import VEHICLE
@@ -23,8 +29,33 @@ def test_mpcc_lap_around_the_obstacle_without_collision(tmp_path: Path) -> None:
     print({k: result[k] for k in ("contour_rmse_m", "prediction_rmse_m", "min_clearance_m")})
     assert result["collisions"] == 0
     assert result["solver_failures"] == 0
+    assert result["lap_completed"]
+    assert result["progress_m"] >= result["path_length_m"] - 0.05
     assert result["lap_time_s"] < 2.0 * result["path_length_m"] / 1.0  # flew the lap, >= 1 m/s
     assert result["contour_rmse_m"] < 0.4
     recording = read_recording(tmp_path / "m.mcap")
     assert len(recording.topic("/plan")) > 100  # the plans are in the flight log
     assert {"/path", "/state", "/setpoint"} <= set(recording.topics)
+
+
+def test_a_stalled_lap_is_reported_unfinished() -> None:
+    """A controller that never reaches the end: the lap runs to its time limit and says so."""
+    state = SimpleNamespace(t=0.0, v_enu=np.zeros(3))
+    ctrl = SimpleNamespace(
+        reset=lambda s: None, path=SimpleNamespace(length=2.0), plan=None, progress=1.2
+    )
+    steps: list[Any] = []
+
+    def step(controller: Any) -> SimpleNamespace:
+        steps.append(controller)
+        return state
+
+    loop = SimpleNamespace(require_state=lambda: state, step=step)
+    lap = MpccLap(ctrl, None)  # type: ignore[arg-type]
+    bar = SimpleNamespace(update=lambda n: None)
+    lap.fly(loop, None, None, bar)  # type: ignore[arg-type]
+    assert not lap.completed
+    assert len(steps) == round(lap_time_limit_s(2.0) * mission.STEPS_PER_S)
+    ctrl.progress = 2.0
+    lap.fly(loop, None, None, bar)  # type: ignore[arg-type]
+    assert lap.completed

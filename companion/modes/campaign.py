@@ -20,9 +20,11 @@ sample inside the r_quad + r_obst disc), ``entry_steps`` and ``steps_near`` (sam
 and within 1.5 m of it, over all laps), ``per_step_violation_rate`` (their ratio),
 ``min_clearance_m`` (over all laps), ``contour_rmse_m`` {median, p95} and
 ``contour_rmse_away_m`` {median} (farther than 1.5 m from the disc: the tracking without the
-detour), ``prediction_rmse_m`` {median} (1 s ahead), ``laps_per_min`` (wall clock) and
-``workers``; plus the per-lap figures and the time per lap (wall, the lap process's CPU and
-the emulator's CPU).
+detour), ``prediction_rmse_m`` {median} (1 s ahead), ``laps_completed`` (laps that reached
+the end of the path within :func:`~companion.modes.laps.lap_time_limit_s`; the others stopped
+short, typically stalled in front of the obstacle), ``lap_time_s`` {median} (of the completed
+laps; NaN when none), ``laps_per_min`` (wall clock) and ``workers``; plus the per-lap
+figures and the time per lap (wall, the lap process's CPU and the emulator's CPU).
 """
 
 from __future__ import annotations
@@ -63,6 +65,8 @@ LAP_DEADLINE_S: Final = 10.0
 """The solver's wall-time budget in a campaign [s]: lifted, see the module docstring."""
 PER_LAP_KEYS: Final = (
     "seed",
+    "lap_completed",
+    "progress_m",
     "lap_time_s",
     "contour_rmse_m",
     "contour_rmse_away_m",
@@ -270,7 +274,8 @@ def summarise(per_lap: Sequence[dict[str, Any]], wall_s: float, workers: int) ->
         },
         "contour_rmse_away_m": {"median": _median([r["contour_rmse_away_m"] for r in per_lap])},
         "prediction_rmse_m": {"median": _median([r["prediction_rmse_m"] for r in per_lap])},
-        "lap_time_s": {"median": _median([r["lap_time_s"] for r in per_lap])},
+        "laps_completed": sum(1 for r in per_lap if r["lap_completed"]),
+        "lap_time_s": {"median": _median([r["lap_time_s"] for r in per_lap if r["lap_completed"]])},
         "laps_per_min": 60.0 * len(per_lap) / wall_s if wall_s > 0 else math.nan,
         "workers": workers,
     }

@@ -50,6 +50,13 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+
+def lap_time_limit_s(length: float) -> float:
+    """How long an MPCC lap of ``length`` [m] may take [s]: four times the lap at 0.5 m/s.
+    A lap still short of the end then is reported unfinished (``lap_completed`` false)."""
+    return 4.0 * length / 0.5
+
+
 CONSTRAINTS = {"chance": "gaussian", "ellipsoid": "ellipsoidal"}
 """``--constraints`` names of the MPCC's obstacle constraints (eq. 3-26, eq. 3-20)."""
 
@@ -146,6 +153,7 @@ class MpccLap:
 
     controller: MpccController
     options: FlyOptions
+    completed: bool = False  # set by fly(): the end of the path reached, at rest
 
     @property
     def obstacles(self) -> list[Obstacle]:
@@ -160,7 +168,8 @@ class MpccLap:
         states: list[VehicleState] = []
         length = ctrl.path.length
         last_plan_t = math.nan
-        for _ in range(int(4.0 * length / 0.5 * mission.STEPS_PER_S)):
+        self.completed = False
+        for _ in range(math.ceil(lap_time_limit_s(length) * mission.STEPS_PER_S)):
             state = loop.step(ctrl)
             states.append(state)
             bar.update(1)
@@ -169,12 +178,22 @@ class MpccLap:
                 sink.plan(plan.t, plan.positions, plan.covariances)
                 last_plan_t = plan.t
             if ctrl.progress >= length - 0.05 and float(np.linalg.norm(state.v_enu)) < 0.3:
+                self.completed = True
                 break
+        if not self.completed:
+            log.warning(
+                "MPCC lap unfinished: %.1f of %.1f m after the %.1f s limit",
+                ctrl.progress,
+                length,
+                lap_time_limit_s(length),
+            )
         return states
 
     def figures(self) -> dict[str, Any]:
         ctrl, s = self.controller, self.controller.stats
         return {
+            "lap_completed": self.completed,
+            "progress_m": ctrl.progress,
             "constraints": {v: k for k, v in CONSTRAINTS.items()}[ctrl.config.constraint],
             "delta": ctrl.config.delta,
             "mpcc": None if self.options.mpcc is None else str(self.options.mpcc),
