@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -102,38 +103,28 @@ def test_sigint_finalises_the_flight_log(tmp_path: Path) -> None:
     assert len(recording.topic("/state")) > 100
 
 
-def test_sim_autopilot_readiness_line_and_clean_stop() -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_autopilot", "--listen", "udpin://127.0.0.1:0"],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    assert line.startswith("listening udpin://127.0.0.1:")
-    assert int(line.rsplit(":", 1)[1]) > 0
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=10) == 0
-
-
 def _block_sigint() -> None:
     """``preexec_fn``: SIGINT blocked, as a Ray worker starts its children."""
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 
-def test_sim_autopilot_stops_on_sigint_inherited_blocked() -> None:
+@pytest.mark.parametrize("preexec", [None, _block_sigint], ids=["plain", "sigint-blocked"])
+def test_sim_autopilot_readiness_line_and_clean_stop(preexec: Callable[[], None] | None) -> None:
+    """One readiness line, then SIGINT stops it with exit code 0, also when it was started with
+    SIGINT blocked (a Ray worker's child: the stop then waited for a kill)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "sim_autopilot", "--listen", "udpin://127.0.0.1:0"],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         text=True,
-        preexec_fn=_block_sigint,
+        preexec_fn=preexec,
     )
-    assert proc.stdout is not None
-    assert proc.stdout.readline().startswith("listening udpin://")
-    proc.send_signal(signal.SIGINT)
     try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("listening udpin://127.0.0.1:")
+        assert int(line.rsplit(":", 1)[1]) > 0
+        proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 0
     finally:
         proc.kill()
