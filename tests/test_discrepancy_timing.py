@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from companion.config import load_vehicle
-from companion.telemetry.flightlog import FlightLog
+from companion.telemetry.flightlog import TIME_TOL_S, FlightLog
 from sysid.discrepancy.clocks import align_clocks
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare
 from sysid.discrepancy.logtiming import LoggerTiming, degrade
@@ -35,6 +35,7 @@ from sysid.logs.stamps import command_stamps
 H = 0.02
 VEH = "hovergames_sim.toml"
 T_CTRL = 0.05
+H_COMMON = 0.01  # the grids' common divisor [s]
 
 
 def _held(
@@ -44,14 +45,19 @@ def _held(
     t = np.arange(n) * H
     ticks = phase + np.arange(int(t[-1] / T_CTRL) + 2) * T_CTRL
     vals = rng.uniform(-0.2, 0.2, len(ticks))
-    k = np.searchsorted(ticks, t + 1e-12, side="right") - 1  # latest tick at or before t_i
+    # latest tick at or before t_i, within the zero-order hold's own tolerance
+    k = np.searchsorted(ticks, t + TIME_TOL_S, side="right") - 1
     u = np.where(k >= 0, vals[np.clip(k, 0, None)], 0.0)
     return t, u, ticks
 
 
 @settings(max_examples=25, deadline=None)
 @given(phase=st.floats(0.0, T_CTRL * 0.999), seed=st.integers(0, 2**16))
+@example(phase=1e-12, seed=0)  # ticks 1 ps after rows: within the hold's tolerance, "at" them
 def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> None:
+    # ticks fall on the rows' instants plus multiples of 10 ms; a tick at the hold tolerance
+    # itself (to rounding) is at and after its row at once: no truth to compare with
+    assume(1e-12 < (phase - TIME_TOL_S) % H_COMMON < H_COMMON - 1e-12)
     t, u, ticks = _held(phase, 1500, np.random.default_rng(seed))
     changed = change_samples({"roll_cmd": u}, len(t))
     tm = infer_timing(t, changed, H)
@@ -59,7 +65,7 @@ def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> 
     # the true lead of every change: its pattern exactly, its constant part to half the phase
     # window, which is the grids' common divisor (10 ms)
     idx = np.flatnonzero(changed)
-    k = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+    k = np.searchsorted(ticks, t[idx] + TIME_TOL_S, side="right") - 1
     true = t[idx] - ticks[k]
     err = tm.lead[idx] - true
     assert np.ptp(err) < 1e-6
@@ -91,7 +97,7 @@ def test_the_clock_of_jittered_rows_is_recovered_from_their_stamps(phase: float,
     tm = infer_timing(t, changed, H, command_stamps(rows))
     assert tm.kind == "lattice" and tm.period == pytest.approx(T_CTRL, rel=1e-3)
     idx = np.flatnonzero(changed)
-    k = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+    k = np.searchsorted(ticks, t[idx] + TIME_TOL_S, side="right") - 1
     true = t[idx] - ticks[k]  # one to two steps for a change the grid shows late
     assert np.mean(true >= H) > 0.05
     err = tm.lead[idx] - true
