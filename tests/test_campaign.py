@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -11,13 +12,16 @@ import pytest
 
 from companion.cli import main
 from companion.embedded import wind_file
+from companion.flight import mission
 from companion.modes.campaign import (
     PER_LAP_KEYS,
     CampaignError,
     CampaignOptions,
     lap_seeds,
+    lap_session,
     summarise,
 )
+from companion.modes.session import Session
 from tests.paths import VEHICLE
 
 WIND = wind_file("fan_x")
@@ -108,3 +112,14 @@ def test_results_depend_on_the_seed_not_on_the_workers(tmp_path: Path) -> None:
         per_lap[workers] = [{k: lap[k] for k in PER_LAP_KEYS} for lap in res["per_lap"]]
     assert per_lap[1] == per_lap[2]
     assert len({lap["seed"] for lap in per_lap[1]}) == 3
+
+
+@pytest.mark.slow
+def test_a_stalled_lap_keeps_its_emulator_in_lockstep() -> None:
+    """A lap process stalled for 1.5 s of wall time (a loaded machine): its emulator waits
+    instead of pacing in real time (the default 1 s timeout would let 0.5 s of flight pass)."""
+    with Session(lap_session(VEHICLE, wind_file("none"), seed=3)) as session:
+        loop = session.loop
+        t0 = mission.wait_ready(loop).t
+        time.sleep(1.5)
+        assert loop.step().t - t0 < 0.1  # one control period on (states come at 50 Hz)

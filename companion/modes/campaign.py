@@ -12,7 +12,11 @@ Results depend on the seed only, not on the number of workers or the machine's l
 lap has its own emulator and controller, its figures are put back in lap order, and the
 solver's wall-time deadline is lifted (in lockstep the simulated time waits for the answer, so
 a late answer costs nothing physically; with the deadline a busy machine would switch some
-steps to the fallback input and change the flight). The workers run at the driver's niceness
+steps to the fallback input and change the flight). For the same reason the emulator's lockstep
+timeout is raised from 1 s to 300 s: a lap process stalled for over a second by a loaded
+machine would otherwise switch its emulator to real-time pacing (the failsafe for a dead
+companion), and that lap would fly differently (seen once, at load average 7 on 2 cores).
+The workers run at the driver's niceness
 (Ray would start them at 15: on a shared machine every other job would go first).
 
 Aggregates (keys of :func:`summarise`): ``laps``, ``laps_with_entry`` (laps with at least one
@@ -63,6 +67,9 @@ log = logging.getLogger(__name__)
 
 LAP_DEADLINE_S: Final = 10.0
 """The solver's wall-time budget in a campaign [s]: lifted, see the module docstring."""
+LAP_LOCKSTEP_TIMEOUT_S: Final = 300.0
+"""Wall seconds a lap's emulator waits for the companion's answer before it paces in real
+time (default 1 s): raised, see the module docstring."""
 PER_LAP_KEYS: Final = (
     "seed",
     "lap_completed",
@@ -189,6 +196,18 @@ def _set_niceness(niceness: int) -> None:
         )
 
 
+def lap_session(vehicle: Path, wind: Path, seed: int) -> SessionOptions:
+    """One lap's session: the bundled emulator in lockstep with ``seed``, no zenoh, and the
+    emulator's lockstep timeout raised to :data:`LAP_LOCKSTEP_TIMEOUT_S` (module docstring)."""
+    return SessionOptions(
+        vehicle=load_vehicle(vehicle),
+        seed=seed,
+        wind=wind,
+        zenoh=False,
+        emulator_args=("--lockstep-timeout", f"{LAP_LOCKSTEP_TIMEOUT_S:g}"),
+    )
+
+
 class LapRunner:
     """Flies laps in one worker process; the solver is built (or found cached) once."""
 
@@ -222,9 +241,7 @@ class LapRunner:
         """Lap ``index`` with emulator seed ``seed``: its figures and times."""
         wall0, cpu0 = time.monotonic(), time.process_time()
         child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        session = SessionOptions(
-            vehicle=load_vehicle(self.vehicle), seed=seed, wind=self.wind, zenoh=False
-        )
+        session = lap_session(self.vehicle, self.wind, seed)
         res = run_fly(
             FlyOptions(
                 session=session,
