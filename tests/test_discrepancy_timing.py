@@ -38,6 +38,12 @@ T_CTRL = 0.05
 H_COMMON = 0.01  # the grids' common divisor [s]
 
 
+def _tick_off_the_tolerance(phase: float) -> bool:
+    """Ticks fall on the rows' instants plus multiples of 10 ms; a tick at the hold tolerance
+    itself (to rounding) is at and after its row at once: no truth to compare with."""
+    return 1e-12 < (phase - TIME_TOL_S) % H_COMMON < H_COMMON - 1e-12
+
+
 def _held(
     phase: float, n: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -55,9 +61,7 @@ def _held(
 @given(phase=st.floats(0.0, T_CTRL * 0.999), seed=st.integers(0, 2**16))
 @example(phase=1e-12, seed=0)  # ticks 1 ps after rows: within the hold's tolerance, "at" them
 def test_a_20_hz_clock_on_a_50_hz_grid_is_recovered(phase: float, seed: int) -> None:
-    # ticks fall on the rows' instants plus multiples of 10 ms; a tick at the hold tolerance
-    # itself (to rounding) is at and after its row at once: no truth to compare with
-    assume(1e-12 < (phase - TIME_TOL_S) % H_COMMON < H_COMMON - 1e-12)
+    assume(_tick_off_the_tolerance(phase))
     t, u, ticks = _held(phase, 1500, np.random.default_rng(seed))
     changed = change_samples({"roll_cmd": u}, len(t))
     tm = infer_timing(t, changed, H)
@@ -88,7 +92,9 @@ def _rows_with_jitter(
 
 @settings(max_examples=20, deadline=None)
 @given(phase=st.floats(0.0, T_CTRL * 0.999), seed=st.integers(0, 2**16))
+@example(phase=TIME_TOL_S + 1e-10, seed=10)  # next to the tolerance (hypothesis hit 1e-9)
 def test_the_clock_of_jittered_rows_is_recovered_from_their_stamps(phase: float, seed: int) -> None:
+    assume(_tick_off_the_tolerance(phase))
     # held on the grid, a row stamped just after its instant shows its change a step late
     rows, ticks = _rows_with_jitter(phase, 1500, 0.001, np.random.default_rng(seed))
     grid = rows.resample(H, t_start=H * math.ceil(rows.t[0] / H), t_end=float(rows.t[-1]))
