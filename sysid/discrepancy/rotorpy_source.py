@@ -124,6 +124,7 @@ Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
 SOURCE_VERSION = "4"  # part of the identified vehicle's cache key
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
+WIND_NONE = "wind_none.toml"  # the wind file the identified emulator file names (no wind)
 """Flights per part of a case, as the bank's."""
 
 
@@ -274,9 +275,6 @@ def identify_vehicle(
             emulator = emulator_of(emulator_text)
             notes.append(f"  emulator effects: {structural}")
     return vehicle, emulator_text, notes
-
-
-WIND_NONE = "wind_none.toml"
 
 
 def emulator_of(text: str) -> EmulatorConfig:
