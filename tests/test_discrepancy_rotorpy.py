@@ -106,4 +106,4 @@ def test_bank_subset_cli(tmp_path: Path) -> None:
         if o["effect"] == "clean":
             assert o["status"] != "false_alarm", o
         else:
-            assert o["status"] in ("right", "right_name", "ambiguous"), o
+            assert o["status"] in ("right", "right_name", "ambiguous_expected", "ambiguous"), o

@@ -15,11 +15,15 @@ Per case: 3 training flights (charge 1.0, 0.6, 0.3), two validation (0.8, 0.5), 
 45 s each; diagnose sees the logs and the nominal vehicle file only (never the truth). A case is
 **right** when the verdict is "discrepancy", the strongest finding is the hidden cause, its
 parameter's deviation from the null is within 20 % of the truth's, and the held-out fit of its
-channel improves; **ambiguous** when the hidden cause is among the strongest finding and its
-rivals; **wrong** when another cause is named first; **missed** when the verdict is "none";
-**unexplained** and **untested** when the verdict says so (counted apart from right, wrong and
-missed). A clean control is **right** when the verdict is "none", a **false alarm** when a
-cause is named, and **unexplained** or **untested** otherwise.
+channel improves; **ambiguous as expected** when the verdict names the hidden cause with its
+rivals and they form a pair these flights cannot separate (:data:`INSEPARABLE`: the issue's
+mass vs thrust_scale without a known payload), counted with the right ones; **ambiguous** when
+the hidden cause is among other rivals; **wrong** when another cause is named first;
+**missed** when the verdict is "none", or **below the practical gate** when the hidden effect
+could not reach the practical gate's size within its physical range (a "none" is then what the
+gate is for; counted apart); **unexplained** and **untested** when the verdict says so
+(counted apart from right, wrong and missed). A clean control is **right** when the verdict is
+"none", a **false alarm** when a cause is named, and **unexplained** or **untested** otherwise.
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ from typing import Any, Literal
 import numpy as np
 
 from companion.config import VehicleParams, load_vehicle
-from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES
+from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, GATES
 from sysid.discrepancy.causes.spec import Hidden, sign
 from sysid.discrepancy.data import LogInput, PrepOptions, prepare
 from sysid.discrepancy.diagnose import DiagnoseOptions, Diagnosis, diagnose
@@ -217,6 +221,12 @@ def make_case(
     )
 
 
+INSEPARABLE = (frozenset({"mass", "thrust_scale"}),)
+"""Causes the bank's flights cannot tell apart (none carries a known added mass): for these
+"ambiguous", naming both, is the right answer (each cause's ``separated_by`` names the flight
+that would separate them)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Outcome:
     """How diagnose did on one case."""
@@ -299,13 +309,16 @@ def score(case: Case, d: Diagnosis, seconds: float) -> Outcome:
             if c in d.fit["holdout"]
         ]
         gain = float(np.mean(g)) if g else 0.0
+    named = frozenset((top, *rivals))
     if d.verdict in ("unexplained", "untested"):
         status = d.verdict
     elif d.verdict == "none":
-        status = "missed"
+        status = "below_gate" if k_reached < GATES.practical_floor else "missed"
     elif top == case.effect and d.verdict == "discrepancy":
         status = "right" if (ok and gain > 0.0) else "right_name"
-    elif case.effect in (top, *rivals):
+    elif case.effect in named and any(named <= pair for pair in INSEPARABLE):
+        status = "ambiguous_expected"
+    elif case.effect in named:
         status = "ambiguous"
     else:
         status = "wrong"
@@ -360,12 +373,15 @@ def confusion(outcomes: Sequence[Outcome]) -> str:
     clean = [o for o in outcomes if o.effect == "clean"]
     fa = sum(o.status == "false_alarm" for o in clean)
     if n:
+        ok = st["right"] + st["ambiguous_expected"]
         lines.append(
-            f"hidden effects: {n} cases: right {st['right']} ({100 * st['right'] / n:.1f} %), "
-            f"right name but parameter/gain off {st['right_name']}, ambiguous incl. the truth "
-            f"{st['ambiguous']} ({100 * st['ambiguous'] / n:.1f} %), wrong name {st['wrong']} "
-            f"({100 * st['wrong'] / n:.1f} %), missed {st['missed']}, unexplained "
-            f"{st['unexplained']}, untested {st['untested']}"
+            f"hidden effects: {n} cases: right {st['right']} + ambiguous as expected "
+            f"{st['ambiguous_expected']} = {ok} ({100 * ok / n:.1f} %), right name but "
+            f"parameter/gain off {st['right_name']}, other ambiguous incl. the truth "
+            f"{st['ambiguous']}, wrong name {st['wrong']} ({100 * st['wrong'] / n:.1f} %), "
+            f"missed {st['missed']}, below the practical gate (k reached < "
+            f"{GATES.practical_floor:g}) {st['below_gate']}, unexplained {st['unexplained']}, "
+            f"untested {st['untested']}"
         )
     if clean:
         cst = Counter(o.status for o in clean)
@@ -373,10 +389,14 @@ def confusion(outcomes: Sequence[Outcome]) -> str:
             f"clean controls: {len(clean)}, none {cst['right']}, false alarms {fa}, "
             f"unexplained {cst['unexplained']}, untested {cst['untested']}"
         )
-    amb = Counter(tuple(sorted((o.top, *o.rivals))) for o in outcomes if o.status == "ambiguous")
+    amb = Counter(
+        tuple(sorted((o.top, *o.rivals)))
+        for o in outcomes
+        if o.status in ("ambiguous", "ambiguous_expected")
+    )
     if amb:
         lines.append("ambiguous sets: " + "; ".join(f"{'/'.join(k)} x{v}" for k, v in amb.items()))
-    bad = [o for o in outcomes if o.status not in ("right", "ambiguous")]
+    bad = [o for o in outcomes if o.status not in ("right", "ambiguous_expected")]
     for o in bad:
         lines.append(
             f"  seed {o.seed} {o.effect}: {o.status}, named {list(o.names)} "

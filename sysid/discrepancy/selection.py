@@ -532,9 +532,10 @@ class Selector:
 
     def practical(self, cand: Candidate) -> bool:
         """The practical-significance gate (:class:`~.catalog.Gates`): the validation gain
-        reaches ``practical_gain``, or the fitted parameters change the channel's prediction
-        by ``practical_floor`` noise floors (RMS); a cause with timing parameters must in any
-        case move one of them by more than the commands' timing resolution."""
+        reaches ``practical_gain``, or the fitted parameters change the prediction of one of its
+        channels by ``practical_floor`` noise floors (RMS over all the logs held); a cause with
+        timing parameters must in any case move one of them by more than the commands' timing
+        resolution."""
         by_key = {ps.key: ps for ps in CATALOG[cand.cause].all_params}
         res = self.prob.timing_resolution
         devs = [
@@ -549,13 +550,27 @@ class Selector:
         if gain >= self.gates.practical_gain:
             return True
         chans = self._primary(cand.cause)
-        _, e0, _ = self.val_residuals(cand.base.P, chans)
-        _, e1, _ = self.val_residuals(cand.fit.P, chans)
-        moved = np.sqrt(np.mean((e0 - e1) ** 2, axis=0))
+        moved = self.prediction_change(cand.base.P, cand.fit.P, chans)
         floors = np.array([self.prob.floors.get(c, np.nan) for c in chans])
-        ratio = float(np.nanmean(moved / floors)) if np.isfinite(floors).any() else math.inf
+        ratio = float(np.nanmax(moved / floors)) if np.isfinite(floors).any() else math.inf
         cand.ci_detail["effect / noise floor"] = (ratio, self.gates.practical_floor)
         return ratio >= self.gates.practical_floor
+
+    def prediction_change(
+        self, P0: Mapping[str, float], P1: Mapping[str, float], channels: Sequence[str]
+    ) -> FloatArray:
+        """RMS change of each channel's prediction from ``P0`` to ``P1`` over every log the
+        selection holds (training and validation: the size of an effect is not a test of it,
+        and an effect that shows in some flights only is as large as it is there)."""
+        sq = np.zeros(len(channels))
+        n = 0
+        for ev, tracks in ((self.ev_train, self.prob.train), (self.ev_val, self.prob.validate)):
+            r0 = ev.residuals(self.adapt_events(P0, tracks), channels)
+            r1 = ev.residuals(self.adapt_events(P1, tracks), channels)
+            d = np.column_stack([r0.cat(c) - r1.cat(c) for c in channels])
+            sq += np.sum(d * d, axis=0)
+            n += d.shape[0]
+        return np.sqrt(sq / max(n, 1))
 
     def _ci_keys(self, cause: str) -> tuple[str, ...]:
         """The keys whose interval must exclude the null: not ``also_free``, not an event's."""
@@ -699,6 +714,19 @@ class Selector:
             log=log,
         )
 
+    def _reduces_to(self, alt: str, c: str, f: FitResult) -> bool:
+        """True when ``alt`` frees every parameter of ``c`` (it nests it: a second-order loop
+        with its time constants free nests a time-constant change) and its own parameters'
+        intervals hold their null: then it is ``c`` with nothing added, not a rival."""
+        if not set(self.keys(c)) <= set(self.keys(alt)):
+            return False
+        z = float(stats.norm.isf(self.gates.alpha / 2.0))
+        for k in self._ci_keys(alt):
+            null = self.prob.nominal.get(k, 0.0)
+            if abs(f.P[k] - null) > z * f.se(k):
+                return False
+        return True
+
     def _rivals(
         self,
         group: str,
@@ -715,7 +743,7 @@ class Selector:
                 continue
             f = self.fit_set(group, (S - {c}) | {alt}, warm=small.P)
             cand = self.judge(Candidate(alt, f, small, self.q(alt)), 1, False)
-            if bic_c - cand.bic >= self.gates.ambiguity_bic:
+            if bic_c - cand.bic >= self.gates.ambiguity_bic or self._reduces_to(alt, c, f):
                 continue
             # the validation logs may still tell them apart
             chans = self._primary(c)

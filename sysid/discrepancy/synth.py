@@ -137,7 +137,9 @@ class _Reference:
             t += T + rng.uniform(0.0, 1.0)
             p = q
             i += 1
-        self.low = (low_leg,)
+        self.quiet = frozenset({low_leg, low_leg + 1, low_leg + 2})
+        """The legs without excitation: the approach above the ground spot, the final descent
+        and the low hold (the climb out is excited once above :data:`EXCITE_MIN_Z`)."""
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         for k, (t0, T, p0, p1) in enumerate(self.legs):
@@ -145,7 +147,7 @@ class _Reference:
             if t0 <= t < nxt:
                 s, ds, dds = _min_jerk((t - t0) / T)
                 d = p1 - p0
-                low = bool(min(p0[2], p1[2]) < 0.9)
+                low = k in self.quiet
                 if t > t0 + T:
                     return p1.copy(), np.zeros(3), np.zeros(3), low
                 return p0 + d * s, d * ds / T, d * dds / (T * T), low
@@ -212,7 +214,7 @@ class HoldController:
         cy, sy = math.cos(yaw), math.sin(yaw)
         phi = math.asin(max(-1.0, min(1.0, -(-sy * bx + cy * by))))
         theta = math.atan2(cy * bx + sy * by, bz)
-        if not low and p[2] > 0.5:
+        if not low and p[2] > EXCITE_MIN_Z:
             phi += self.ex_roll.at(t)
             theta += self.ex_pitch.at(t)
             T_d += self.ex_thrust.at(t)
@@ -226,6 +228,9 @@ class HoldController:
         )
 
 
+EXCITE_MIN_Z = 0.7
+"""[m] the lowest height at which the excitation steps are added (a thrust step of -2.5 m/s^2
+sags the position hold by about 0.6 m)."""
 _KP = np.array([3.0, 3.0, 4.0])
 _KD = np.array([3.5, 3.5, 4.0])
 _KI = np.array([0.8, 0.8, 1.5])
