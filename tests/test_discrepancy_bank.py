@@ -40,11 +40,10 @@ def test_bank_one_seed_per_cause_and_clean_controls() -> None:
     hidden = [o for o in outcomes if o.effect != "clean"]  # type: ignore[attr-defined]
     st = Counter(o.status for o in hidden)  # type: ignore[attr-defined]
     n = len(hidden)
-    # mass and thrust_scale cannot be told apart by flight data (see the bank's docstring):
-    # naming both as ambiguous is a correct answer, naming another cause is not
-    # the target is 0.9 (README: not met; measured 2026-12-16 in CI's run: 13 right,
-    # 2 ambiguous, 2 missed of 17); this guards what holds against a regression
-    assert (st["right"] + st["ambiguous"]) / n >= 0.85, st
+    # mass and thrust_scale cannot be told apart by these flights (the bank's INSEPARABLE):
+    # naming both as ambiguous is a correct answer, naming another cause is not; the issue's
+    # target is 0.9 (README table); this guards what holds against a regression
+    assert (st["right"] + st["ambiguous_expected"]) / n >= 0.85, st
     assert st["wrong"] / n <= 0.05, st
     assert all(o.status == "right" for o in outcomes if o.effect == "clean")  # type: ignore[attr-defined]
 

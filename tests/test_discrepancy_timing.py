@@ -23,8 +23,8 @@ from hypothesis import strategies as st
 
 from companion.config import load_vehicle
 from companion.telemetry.flightlog import TIME_TOL_S, FlightLog
-from sysid.discrepancy.clocks import align_clocks
-from sysid.discrepancy.data import LogInput, PrepOptions, prepare
+from sysid.discrepancy.clocks import align_clocks, timing_resolution
+from sysid.discrepancy.data import LogInput, PrepOptions, Track, prepare
 from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
@@ -206,29 +206,53 @@ def test_a_logger_jitters_drops_and_repeats_rows_and_the_log_comes_back_on_its_g
         LoggerTiming(jitter_s=0.01)
 
 
-def test_each_logs_clock_is_aligned_to_its_attitude_response_within_its_window() -> None:
-    """Two logs of one vehicle, clocks at other phases: each lattice's constant part is off by
-    its own amount (up to half its window); the alignment moves each log by its own error."""
-    tau, k, delay = 0.07, 0.95, 0.08
-    P = {"k_roll": k, "tau_roll": tau, "bias_roll": 0.0, "delay": delay, "inv_rate": 0.0}
+def _two_clocks(delay: float) -> tuple[list[Track], list[float]]:
+    """Two logs of one vehicle (tau 0.07 s, k 0.95, ``delay`` [s]) whose 20 Hz clocks run at
+    other phases, and each lattice's error in its constant part [s]."""
     tracks, errors = [], []
     for i, phase in enumerate((0.004, 0.031)):
         t, u, ticks = _held(phase, 1500, np.random.default_rng(10 + i))
-        log = _log(t, _exact_response(t, u, ticks, tau, k, delay), u)
+        log = _log(t, _exact_response(t, u, ticks, 0.07, 0.95, delay), u)
         tr = prepare(LogInput(f"log{i}", log), i, PrepOptions(timing="infer", align=False))
         idx = np.flatnonzero(np.diff(u, prepend=u[0]) != 0.0)
         k_tick = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
         errors.append(float(np.mean(tr.timing.lead[idx] - (t[idx] - ticks[k_tick]))))
         tracks.append(tr)
+    return tracks, errors
+
+
+def _roll_params(delay: float) -> dict[str, float]:
+    return {"k_roll": 0.95, "tau_roll": 0.07, "bias_roll": 0.0, "delay": delay, "inv_rate": 0.0}
+
+
+def test_each_logs_clock_is_aligned_by_its_own_error_less_the_logs_mean() -> None:
+    """Each lattice's constant part is off by its own amount (up to half its window): the
+    alignment moves each log by its own error less the two logs' mean error, which it cannot
+    tell from the vehicle's delay; replayed with the delay moved by that mean, it is exact."""
+    tracks, errors = _two_clocks(0.08)
     assert abs(errors[0] - errors[1]) > 1e-3  # the logs are off by different amounts
-    ([first], [second]), moved = align_clocks(([tracks[0]], [tracks[1]]), P, ["roll"])
+    mean_err = float(np.mean(errors))
+    ([first], [second]), moved = align_clocks(
+        ([tracks[0]], [tracks[1]]), _roll_params(0.08), ["roll"]
+    )
     for tr, aligned, err in ((tracks[0], first, errors[0]), (tracks[1], second, errors[1])):
-        assert moved[tr.name] == pytest.approx(-err, abs=2e-4)
+        assert moved[tr.name] == pytest.approx(mean_err - err, abs=2e-4)
         assert aligned.timing.lead == pytest.approx(tr.timing.lead + moved[tr.name])
-    # aligned, the replay is the exact response
-    sim = simulate_axis(second, P, "roll")
+    sim = simulate_axis(second, _roll_params(0.08 + mean_err), "roll")
     m = second.att_mask
     assert float(np.sqrt(np.mean((sim[m] - second.cols["roll"][m]) ** 2))) < 1e-4
+
+
+def test_a_delay_common_to_every_log_is_left_to_the_analysis() -> None:
+    """The vehicle's delay is 12 ms longer than the simulation's, more than half the phase
+    window: every log's best shift moves by as much, and the alignment hands the common part
+    back (the same moves as with the right delay) instead of absorbing half a window of it."""
+    tracks, _ = _two_clocks(0.092)
+    _, right = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.092), ["roll"])
+    _, wrong = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.080), ["roll"])
+    for name in right:
+        assert wrong[name] == pytest.approx(right[name], abs=3e-4)
+    assert timing_resolution(tracks) < 0.5 * min(tr.timing.window for tr in tracks)
 
 
 def test_the_attitude_model_is_refitted_on_the_command_timeline() -> None:

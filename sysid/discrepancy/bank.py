@@ -14,8 +14,9 @@ multiple reported). Each seed also flies a clean control (the truth equals the v
 Per case: 3 training flights (charge 1.0, 0.6, 0.3), two validation (0.8, 0.5), one held out (0.4),
 45 s each; diagnose sees the logs and the nominal vehicle file only (never the truth). A case is
 **right** when the verdict is "discrepancy", the strongest finding is the hidden cause, its
-parameter's deviation from the null is within 20 % of the truth's, and the held-out fit of its
-channel improves; **ambiguous as expected** when the verdict names the hidden cause with its
+parameter's deviation from the null is within 20 % of the truth's (a timing parameter's within
+the logs' timing resolution, if that is more), and the held-out fit of its channel improves;
+**ambiguous as expected** when the verdict names the hidden cause with its
 rivals and they form a pair these flights cannot separate (:data:`INSEPARABLE`: the issue's
 mass vs thrust_scale without a known payload), counted with the right ones; **ambiguous** when
 the hidden cause is among other rivals; **wrong** when another cause is named first;
@@ -59,6 +60,11 @@ NOISE = {"position": 0.005, "velocity": 0.01, "attitude": 0.003}
 ACC_NOISE = math.sqrt(2.0) * NOISE["velocity"] / (5 * 0.02)
 SOC = {"train": (1.0, 0.6, 0.3), "validate": (0.8, 0.5), "holdout": (0.4,)}
 CONTROL_PERIOD = 0.05  # [s] the controller clock of the logged source (20 Hz)
+LOGGED_PHYSICS_DT = 0.0005
+"""[s] the logged source's physics step (a fifth of :data:`PHYSICS_DT`, so its delays stay
+whole steps). Its controller ticks fall on physics steps, so they take only ``window / step``
+places in a lattice's phase window, whose mean is half a step off the window's centre (1.25 ms
+at the 2.5 ms step: a delay in every log that no vehicle has); at 0.5 ms that is 0.25 ms."""
 Source = Literal["emulator", "logged"]
 SOURCES: tuple[Source, ...] = ("emulator", "logged")
 """Where the flights come from: ``emulator``: the emulator's physics flown by the synthetic
@@ -131,10 +137,12 @@ def _flights(
                 spec = dataclasses.replace(spec, payload_events=events)
                 wind = hidden.wind(s)
             rng = np.random.default_rng([seed, k])
+            dt = PHYSICS_DT
             if source == "logged":  # a 20 Hz controller at a random phase, a real logger
-                phase = PHYSICS_DT * int(rng.integers(0, round(CONTROL_PERIOD / PHYSICS_DT)))
+                dt = LOGGED_PHYSICS_DT
+                phase = dt * int(rng.integers(0, round(CONTROL_PERIOD / dt)))
                 spec = dataclasses.replace(spec, control_period=CONTROL_PERIOD, control_phase=phase)
-            log, tru = fly(truth, vehicle, rng, spec, wind, PHYSICS_DT)
+            log, tru = fly(truth, vehicle, rng, spec, wind, dt)
             stamps = None
             if source == "logged" and noise:  # read as a CSV: its rows' stamps are known
                 log, stamps = degrade(log, rng)
@@ -290,13 +298,16 @@ def score(case: Case, d: Diagnosis, seconds: float) -> Outcome:
     detail: dict[str, tuple[float, float]] = {}
     ok = True
     if top == case.effect:
+        timing = {ps.name for ps in CATALOG[case.effect].all_params if ps.timing}
+        res = d.selector.prob.timing_resolution if d.selector is not None else 0.0
         for name, want in case.expected.items():
             got = deviation(d, name)
             if got is None:
                 ok = False
                 continue
             detail[name] = (got, want)
-            if abs(got - want) > 0.2 * abs(want):
+            # a timing parameter is known to the logs' timing resolution at best
+            if abs(got - want) > max(0.2 * abs(want), res if name in timing else 0.0):
                 ok = False
     else:
         ok = False

@@ -1,61 +1,102 @@
-"""Each log's command clock, aligned within its phase window by the attitude response.
+"""Each log's command clock, aligned by the attitude response, less the logs' common part.
 
 The timeline a controller clock gives (:mod:`.timing`) is exact in its pattern; its constant
 part is known to the lattice's phase window only (10 ms for a 20 Hz clock on a 50 Hz grid),
-so every such log is off by its own constant, up to half the window, and the constants differ
-from log to log with the clocks' phases. The attitude response resolves that constant much
-better than the window: a 0.5 rad command step moves the angle by some 5 mrad per ms, against
-a noise of a few mrad. So :func:`align_clocks` shifts each lattice log's commands by the
-offset within ``+-window / 2`` that fits its attitude best with the simulation as given.
+so every such log is off by its own constant ``e_i``, up to half the window, and the constants
+differ from log to log with the clocks' phases. The attitude response resolves a log's timing
+much better than the window: a 0.5 rad command step moves the angle by some 5 mrad per ms,
+against a noise of a few mrad. So :func:`align_clocks` finds each lattice log's best shift
+``s_i`` with the simulation as given.
 
-Within the window the log cannot tell its clock's offset from a change of the vehicle's delay,
-so a delay change is absorbed up to half the window (some 5 ms), well below the commands'
-timing resolution (one log step), below which no timing change is reported anyway; a larger
-change is left to the analysis, less that half window. Logs off a lattice (stamped on the
-grid, or unresolved) are left as they are.
+A shift holds the log's own error and any timing change of the vehicle (a delay, a slower
+loop), which is common to every log: ``s_i = -e_i + d``. The clocks' phases are independent of
+each other and of the vehicle, so the errors average out: each log is moved by ``s_i`` less
+the mean shift of the reference logs (training and validation; the held-out logs never enter
+it), clipped to its window, and the common part ``d`` is left to the analysis. What stays open
+is the mean of the errors, whose spread is ``sqrt(sum w_i^2 / 12) / n`` for windows ``w_i``
+(about 1 ms for five 8.5 ms windows); :func:`timing_resolution` counts two of those as the
+timing resolution of the logs together. Logs off a lattice (stamped on the grid, or
+unresolved) are left as they are.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 from scipy.optimize import minimize_scalar
 
 from sysid.discrepancy.data import Track, with_timing
 from sysid.discrepancy.model import attitude_residuals
 
 XTOL_S = 1e-4
-"""Tolerance [s] of each log's offset."""
+"""Tolerance [s] of each log's shift."""
+SEARCH_MARGIN_S = 0.05
+"""How far [s] beyond its half window a log's best shift is searched: a vehicle's timing
+change moves every log's shift by as much."""
+SCAN_STEP_S = 0.002
+"""The coarse scan's step [s] before the bounded refinement (the fit's minimum is narrower
+than the search range and may not be the only one)."""
+RESOLUTION_Z = 2.0
+"""Standard deviations of the mean clock error counted as the logs' timing resolution."""
 
 
-def clock_offset(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> float:
-    """The offset [s] (commands earlier when positive) within the track's phase window that
-    fits its attitude best; 0 off a lattice."""
-    half = 0.5 * tr.timing.window
-    if tr.timing.kind != "lattice" or half <= 0.0 or not axes or not tr.att_mask.any():
+def _on_lattice(tr: Track) -> bool:
+    return tr.timing.kind == "lattice" and tr.timing.window > 0.0 and bool(tr.att_mask.any())
+
+
+def clock_shift(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> float:
+    """The shift [s] of the track's commands (earlier when positive) that fits its attitude
+    best with ``P``, within ``+-(window / 2 + SEARCH_MARGIN_S)``; 0 off a lattice."""
+    if not _on_lattice(tr) or not axes:
         return 0.0
+    reach = 0.5 * tr.timing.window + SEARCH_MARGIN_S
 
     def sse(c: float) -> float:  # the attitude replay only: the thrust means need not follow
         e = attitude_residuals(dataclasses.replace(tr, timing=tr.timing.shifted(c)), P, axes)
         return float(e @ e)
 
-    res = minimize_scalar(sse, bounds=(-half, half), method="bounded", options={"xatol": XTOL_S})
+    grid = np.linspace(-reach, reach, 2 * math.ceil(reach / SCAN_STEP_S) + 1)
+    best = float(grid[int(np.argmin([sse(float(c)) for c in grid]))])
+    step = float(grid[1] - grid[0])
+    lo, hi = max(best - step, -reach), min(best + step, reach)
+    res = minimize_scalar(sse, bounds=(lo, hi), method="bounded", options={"xatol": XTOL_S})
     return float(res.x)
 
 
+def timing_resolution(tracks: Sequence[Track]) -> float:
+    """The timing resolution [s] of the tracks together: the largest of the other tracks' own
+    and, for the lattice tracks, :data:`RESOLUTION_Z` standard deviations of their mean clock
+    error (each uniform over its window, independent of the others)."""
+    w = [tr.timing.window for tr in tracks if _on_lattice(tr)]
+    own = [tr.timing.resolution for tr in tracks if not _on_lattice(tr)]
+    if w:
+        own.append(RESOLUTION_Z * math.sqrt(sum(x * x for x in w) / 12.0) / len(w))
+    return max(own, default=0.0)
+
+
 def align_clocks(
-    groups: Sequence[Sequence[Track]], P: Mapping[str, float], axes: Sequence[str]
+    groups: Sequence[Sequence[Track]],
+    P: Mapping[str, float],
+    axes: Sequence[str],
+    reference: int = 2,
 ) -> tuple[list[list[Track]], dict[str, float]]:
-    """Each group of tracks with its lattice clocks aligned (module docstring), and the offset
-    [s] applied to each lattice track, by name."""
+    """Each group of tracks with its lattice clocks aligned (module docstring; the common part
+    is the mean shift of the first ``reference`` groups' lattice tracks), and the offset [s]
+    applied to each lattice track, by name."""
+    shifts = {tr.name: clock_shift(tr, P, axes) for trs in groups for tr in trs if _on_lattice(tr)}
+    ref = [shifts[tr.name] for trs in groups[:reference] for tr in trs if tr.name in shifts]
+    common = float(np.mean(ref)) if ref else 0.0
     offsets: dict[str, float] = {}
     out: list[list[Track]] = []
     for trs in groups:
         aligned = []
         for tr in trs:
-            if tr.timing.kind == "lattice" and tr.timing.window > 0:
-                offsets[tr.name] = clock_offset(tr, P, axes)
+            if tr.name in shifts:
+                half = 0.5 * tr.timing.window
+                offsets[tr.name] = float(np.clip(shifts[tr.name] - common, -half, half))
                 tr = with_timing(tr, tr.timing.shifted(offsets[tr.name]))
             aligned.append(tr)
         out.append(aligned)

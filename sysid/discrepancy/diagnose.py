@@ -24,7 +24,7 @@ from companion.config import VehicleParams
 from sim_autopilot.config import EffectsConfig, EmulatorConfig
 from sysid.discrepancy.catalog import CATALOG, CAUSE_NAMES, GATES, Gates, file_updates
 from sysid.discrepancy.checks import ChannelCheck, check_channel, extension_hint, resolvable
-from sysid.discrepancy.clocks import align_clocks
+from sysid.discrepancy.clocks import align_clocks, timing_resolution
 from sysid.discrepancy.data import (
     FloatArray,
     LogInput,
@@ -291,7 +291,8 @@ class _Run:
             if tr.name in clock:
                 notes.append(
                     f"log {tr.name}: command clock moved {1000 * clock[tr.name]:+.1f} ms within "
-                    f"its {1000 * tr.timing.window:.1f} ms phase window, to its attitude response"
+                    f"its {1000 * tr.timing.window:.1f} ms phase window, to its attitude response "
+                    "(less the logs' common shift, which is the vehicle's)"
                 )
         ctx = make_context(v, self.effects, self.train) if self.train else None
         tracks = {"train": self.train, "validate": self.validate, "holdout": self.holdout}
@@ -329,7 +330,7 @@ class _Run:
                 power=power,
                 reason=reasons,
             )
-        res = max(tr.timing.resolution for tr in (*self.train, *self.validate))
+        res = timing_resolution([*self.train, *self.validate])
         # per-change uncertainty (a lattice fixes the pattern; only its constant part is open)
         jit = max(tr.timing.change_uncertainty for tr in self.validate)
         prob = Problem(
