@@ -42,6 +42,7 @@ from companion.explore.active import ENVIRONMENT
 from companion.flight.loop import FlightError
 from companion.link.mavlink_link import LinkError
 from companion.modes import campaign as campaign_mode
+from companion.modes import px4_bank as px4_bank_mode
 from companion.modes.demo import DemoOptions, run_demo
 from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
 from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
@@ -221,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
         "campaign", allow_abbrev=False, help="seeded GP-MPCC laps in parallel on Ray"
     )
     campaign_mode.add_arguments(campaign)
+    px4_bank = sub.add_parser(
+        "px4-bank", allow_abbrev=False, help="the discrepancy bank with PX4 SIH as the truth"
+    )
+    px4_bank_mode.add_arguments(px4_bank)
     rep = sub.add_parser("reproduce", allow_abbrev=False, help="regenerate the thesis' tables")
     rep.add_argument("table", choices=TABLES)
     rep.add_argument("--out", type=Path, default=None)
@@ -478,6 +483,7 @@ MODES: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "explore": _explore,
     "train": _train,
     "campaign": lambda args: campaign_mode.run_campaign(campaign_mode.options_from_args(args)),
+    "px4-bank": lambda args: px4_bank_mode.run_px4_bank(px4_bank_mode.options_from_args(args)),
 }
 
 

@@ -14,6 +14,9 @@ Each routine takes a :class:`~companion.flight.loop.FlightLoop` that is already 
   critical-battery failsafe takes over, or (PX4, whose default only warns) until the state of
   charge reaches ``stop_at_battery_pct``, where the routine lands (the hover-with-added-weights
   campaign runs it once per mass).
+- ``bank flight``: the discrepancy bank's flight program (:mod:`sysid.discrepancy.synth`:
+  random waypoints, minimum-jerk legs, a low hover, additive attitude and thrust steps), the
+  flights the analysis' bank flies in its own physics, flown on an autopilot.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import VehicleParams
+from companion.config import ThrustParams, VehicleParams
 from companion.control.base import CommandLimits, Reference
 from companion.control.pid import PositionPID
 from companion.flight import mission
@@ -35,6 +38,7 @@ from companion.flight.testbed import detect
 from companion.link.thrust import thrust_acceleration, thrust_command
 from companion.model.quadrotor import IU_PITCH, IU_ROLL, IU_THRUST, G, NominalModel
 from companion.state import VehicleState
+from sysid.discrepancy.synth import FlightSpec, HoldController
 from sysid.errors import SysidError
 
 log = logging.getLogger(__name__)
@@ -345,3 +349,67 @@ def fly_hover_until_low_battery(
     if not states:
         raise FlightError("hover: no samples in OFFBOARD")
     return RoutineResult("hover", states[0].t, states[-1].t, tuple(states))
+
+
+class BankFlight:
+    """The bank's flight controller (:class:`~sysid.discrepancy.synth.HoldController`) as a
+    Controller of the flight loop, flown in the frame of its start: ``origin`` [m] (ENU) the
+    origin of x and y, the heading ``yaw0`` [rad] its x axis, heights as the autopilot's. Its
+    normalised thrust command goes out as it is (T_d through the link's own map back)."""
+
+    def __init__(
+        self,
+        spec: FlightSpec,
+        vehicle: VehicleParams,
+        rng: np.random.Generator,
+        start: VehicleState,
+        link_thrust: Callable[[], ThrustParams],
+    ) -> None:
+        self.origin = np.array([start.p_enu[0], start.p_enu[1]])
+        self.yaw0 = float(start.euler[2])
+        self.t0 = start.t
+        self.link_thrust = link_thrust
+        r_ref, r_exc = rng.spawn(2)
+        local = np.array([0.0, 0.0, float(start.p_enu[2])])
+        self.ctrl = HoldController(spec, vehicle, r_ref, r_exc, local)
+
+    def reset(self, state: VehicleState) -> None:
+        """Nothing to forget: the program runs on the time since its start."""
+
+    def command(self, state: VehicleState) -> np.ndarray:
+        c, s = math.cos(self.yaw0), math.sin(self.yaw0)
+        rot = np.array([[c, s], [-s, c]])  # ENU -> the start's frame
+        p = np.array([*(rot @ (state.p_enu[:2] - self.origin)), state.p_enu[2]])
+        v = np.array([*(rot @ state.v_enu[:2]), state.v_enu[2]])
+        yaw = math.remainder(float(state.euler[2]) - self.yaw0, math.tau)
+        roll, pitch, yaw_rate, t_c = self.ctrl.command(state.t - self.t0, p, v, yaw, state.voltage)
+        t_d = thrust_acceleration(self.link_thrust(), t_c, state.voltage)
+        return np.array([roll, pitch, yaw_rate, t_d])
+
+
+def fly_bank_flight(
+    loop: FlightLoop,
+    vehicle: VehicleParams,
+    spec: FlightSpec,
+    rng: np.random.Generator,
+    altitude_m: float = 1.2,
+) -> RoutineResult:
+    """Take off to ``altitude_m`` [m], hold, fly the bank's program ``spec`` for its settle and
+    duration [s] (random draws from ``rng``), land. The vehicle must stay within ``spec.box``
+    plus 2 m of its start and between 0.3 m and 1.5 m above the program's highest waypoint."""
+    _hover_pid(loop, vehicle, altitude_m)
+    start = loop.require_state()
+    prog = BankFlight(spec, vehicle, rng, start, lambda: loop.link.thrust)
+    band = (0.3, spec.z_range[1] + ALTITUDE_BAND_M)
+    states: list[VehicleState] = []
+    for _ in range(math.ceil((spec.settle + spec.duration) * mission.STEPS_PER_S)):
+        state = loop.step(prog)
+        states.append(state)
+        if state.mode != "OFFBOARD":
+            raise RoutineError(f"bank flight: the autopilot left OFFBOARD ({state.mode})")
+        if np.any(np.abs(state.p_enu[:2] - prog.origin) > spec.box + 2.0):
+            mission.land(loop)
+            raise RoutineError(f"bank flight: left its {spec.box + 2.0:g} m box; landed")
+        _check_altitude(loop, "bank flight", state, band)
+    mission.land(loop)
+    return RoutineResult("bank", states[0].t, states[-1].t, tuple(states))

@@ -26,9 +26,12 @@ import pytest
 from companion.config import load_vehicle
 from companion.link.mavlink_link import MavlinkLink
 from companion.modes.fly import FlyOptions, run_fly
-from companion.modes.session import SessionOptions
+from companion.modes.session import Session, SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
 from companion.telemetry.mcap_reader import read_recording
+from sysid.discrepancy.cli import load_inputs
+from sysid.discrepancy.synth import FlightSpec
+from sysid.routines import fly_bank_flight
 from tests import px4_sih
 from tests.paths import ROOT
 
@@ -207,3 +210,24 @@ def test_px4_failsafe_takes_over_when_the_companion_is_killed(
     assert "OFFBOARD" not in tail, "PX4 stayed in OFFBOARD without setpoints"
     assert seen[-1][1] is False, "not disarmed within 30 s"
     assert min(vz for _, _, _, vz in seen) > -1.5  # a controlled descent (MPC_LAND_SPEED 0.7)
+
+
+@pytest.mark.timeout(TEST_TIMEOUT_S)
+def test_the_bank_flight_program_flies_on_px4(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
+    """The discrepancy bank's flights (random waypoints, additive attitude and thrust steps)
+    flown on PX4 through the companion: its OFFBOARD span reads back as a diagnose input with
+    the excitation in it, and the vehicle stays in its box."""
+    record = tmp_path / "bank.mcap"
+    vehicle = load_vehicle(IDENTIFIED)
+    spec = FlightSpec(duration=15.0, low_z=(0.5, 0.6), control_period=0.05)
+    with Session(dataclasses.replace(_session(px4, record), vehicle=vehicle)) as s:
+        result = fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng(3))
+    assert result.t_end - result.t_start > spec.duration
+    (inp,) = load_inputs([str(record)], None, 0.02)
+    log = inp.log
+    assert log.duration > spec.duration  # the OFFBOARD span: settle, then the program
+    assert np.ptp(log.column("roll_cmd")) > np.radians(10.0)
+    assert np.ptp(log.column("thrust_cmd")) > 0.1
+    xy = np.stack([log.column("x"), log.column("y")], axis=1)
+    assert np.all(np.abs(xy - xy[0]) < spec.box + 2.0)
+    assert not read_recording(record).topic("/state")[-1].data["armed"]

@@ -71,7 +71,7 @@ import numpy as np
 
 from companion.config import AttitudeParams, BodyParams, ThrustParams, VehicleParams, load_vehicle
 from companion.telemetry.flightlog import FlightLog
-from sim_autopilot.config import EmulatorConfig, load_emulator
+from sim_autopilot.config import EmulatorConfig
 from sim_autopilot.physics.effects import enabled_effects
 from sysid.discrepancy.bank import (
     CHANNEL_OF,
@@ -82,12 +82,11 @@ from sysid.discrepancy.bank import (
     jobs_for,
     score,
 )
-from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.causes.wind import draw_fan, fan_field
 from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
-from sysid.discrepancy.extend import emulator_toml, vehicle_params_of
 from sysid.discrepancy.logtiming import degrade
+from sysid.discrepancy.refit import emulator_of, refit_rounds
 from sysid.discrepancy.rotorpy_flight import (
     NOISE,
     PHYSICS_DT,
@@ -123,7 +122,6 @@ CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
 SOURCE_VERSION = "5"  # part of the identified vehicle's cache key (5: every leg excited)
-WIND_NONE = "wind_none.toml"  # the wind file the identified emulator file names (no wind)
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
@@ -256,34 +254,10 @@ def identify_vehicle(
     notes += [f"  {n}" for n in ident.notes]
     vehicle = fit_attitude_on_timeline(vehicle, logs["train"])
     notes.append(f"attitude on the command timeline: {vehicle.attitude}")
-    emulator_text: str | None = None
-    emulator: EmulatorConfig | None = None
-    for r in range(ID_ROUNDS):
-        d = diagnose(
-            vehicle, logs["train"], logs["validate"], emulator=emulator,
-            options=DiagnoseOptions(seed=r),
-        )  # fmt: skip
-        notes.append(f"diagnose round {r}: {d.verdict} {[f.effect for f in d.findings]}")
-        updated = vehicle_params_of(d)
-        structural = [f.effect for f in d.findings if CATALOG[f.effect].vehicle_file is None]
-        if updated == vehicle and not structural:
-            break
-        vehicle = updated
-        notes.append(f"  updated: {vehicle}")
-        if structural:
-            emulator_text = emulator_toml(d, emulator, WIND_NONE)
-            emulator = emulator_of(emulator_text)
-            notes.append(f"  emulator effects: {structural}")
-    return vehicle, emulator_text, notes
-
-
-def emulator_of(text: str) -> EmulatorConfig:
-    """The emulator file ``text`` (its wind: none) as a configuration."""
-    with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / WIND_NONE).write_text('kind = "none"\n')
-        path = Path(tmp) / "emulator.toml"
-        path.write_text(text)
-        return load_emulator(path)
+    vehicle, emulator_text, rounds = refit_rounds(
+        vehicle, logs["train"], logs["validate"], ID_ROUNDS
+    )
+    return vehicle, emulator_text, notes + rounds
 
 
 def _cache_file(duration: float) -> Path:
