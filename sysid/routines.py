@@ -396,11 +396,12 @@ def fly_bank_flight(
 ) -> RoutineResult:
     """Take off to ``altitude_m`` [m], hold, fly the bank's program ``spec`` for its settle and
     duration [s] (random draws from ``rng``), land. The vehicle must stay within ``spec.box``
-    plus 2 m of its start and between 0.3 m and 1.5 m above the program's highest waypoint."""
+    plus 2 m of its start, above half the low hover's height and at most 1.5 m above the
+    program's highest waypoint."""
     _hover_pid(loop, vehicle, altitude_m)
     start = loop.require_state()
     prog = BankFlight(spec, vehicle, rng, start, lambda: loop.link.thrust)
-    band = (0.3, spec.z_range[1] + ALTITUDE_BAND_M)
+    band = (0.5 * spec.low_z[0], spec.z_range[1] + ALTITUDE_BAND_M)
     states: list[VehicleState] = []
     for _ in range(math.ceil((spec.settle + spec.duration) * mission.STEPS_PER_S)):
         state = loop.step(prog)

@@ -252,7 +252,9 @@ def test_a_delay_common_to_every_log_is_left_to_the_analysis() -> None:
     _, wrong = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.080), ["roll"])
     for name in right:
         assert wrong[name] == pytest.approx(right[name], abs=3e-4)
-    assert timing_resolution(tracks) < 0.5 * min(tr.timing.window for tr in tracks)
+    # the old rule's resolution was the whole window; two logs already know the common part
+    # (against a file as uncertain) to 2 sqrt(2) sd of their mean clock error, 0.58 windows
+    assert timing_resolution(tracks) < 0.6 * min(tr.timing.window for tr in tracks)
 
 
 def test_the_attitude_model_is_refitted_on_the_command_timeline() -> None:

@@ -224,10 +224,13 @@ def test_the_bank_flight_program_flies_on_px4(px4: px4_sih.Px4Instance, tmp_path
         result = fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng(3))
     assert result.t_end - result.t_start > spec.duration
     (inp,) = load_inputs([str(record)], None, 0.02)
+    assert inp.window is not None  # the OFFBOARD span: the settle, then the program
+    t0, t1 = inp.window
+    assert t1 - t0 > spec.duration
     log = inp.log
-    assert log.duration > spec.duration  # the OFFBOARD span: settle, then the program
-    assert np.ptp(log.column("roll_cmd")) > np.radians(10.0)
-    assert np.ptp(log.column("thrust_cmd")) > 0.1
+    span = (log.t >= t0) & (log.t <= t1)
+    assert np.ptp(log.column("roll_cmd")[span]) > np.radians(10.0)
+    assert np.ptp(log.column("thrust_cmd")[span]) > 0.1
     xy = np.stack([log.column("x"), log.column("y")], axis=1)
     assert np.all(np.abs(xy - xy[0]) < spec.box + 2.0)
     assert not read_recording(record).topic("/state")[-1].data["armed"]

@@ -118,6 +118,9 @@ class Px4BankOptions:
     duration_s: float = 30.0
     seed: int = 0
     progress: bool = True
+    reuse: bool = False
+    """Diagnose the flights already in OUT instead of flying them again (those missing are
+    flown)."""
 
 
 def _set(link: MavlinkLink, values: dict[str, float]) -> None:
@@ -183,11 +186,12 @@ class Bank:
                 if part not in parts:
                     continue
                 path = folder / f"{part}{k}.mcap"
-                meta = {"flight": f"{part}{k}", "seed": str(seed), "sih": json.dumps(sih)}
-                with self._session(vehicle, path, meta) as s:
-                    _set(s.link, {**self.defaults, **sih})
-                    fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng([seed, k]))
-                self.flights += 1
+                if not (self.opts.reuse and path.is_file()):
+                    meta = {"flight": f"{part}{k}", "seed": str(seed), "sih": json.dumps(sih)}
+                    with self._session(vehicle, path, meta) as s:
+                        _set(s.link, {**self.defaults, **sih})
+                        fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng([seed, k]))
+                    self.flights += 1
                 logs.setdefault(part, []).extend(load_inputs([str(path)], None, 0.02))
         return logs
 
@@ -294,6 +298,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--duration", type=float, default=30.0, help="each flight's program [s]")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--reuse",
+        action="store_true",
+        help="diagnose the flights already recorded in OUT (fly only the missing ones)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", type=Path, default=None, metavar="OUT")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -309,4 +318,5 @@ def options_from_args(args: argparse.Namespace) -> Px4BankOptions:
         duration_s=args.duration,
         seed=args.seed,
         progress=not args.no_progress,
+        reuse=args.reuse,
     )

@@ -14,9 +14,11 @@ each other and of the vehicle, so the errors average out: each log is moved by `
 the mean shift of the reference logs (training and validation; the held-out logs never enter
 it), clipped to its window, and the common part ``d`` is left to the analysis. What stays open
 is the mean of the errors, whose spread is ``sqrt(sum w_i^2 / 12) / n`` for windows ``w_i``
-(about 1 ms for five 8.5 ms windows); :func:`timing_resolution` counts two of those as the
-timing resolution of the logs together. Logs off a lattice (stamped on the grid, or
-unresolved) are left as they are.
+(about 1 ms for five 8.5 ms windows). The vehicle file's own timing was identified the same
+way, from logs whose clocks were as uncertain (the analysis cannot know that a file is exact),
+so a difference between the two is known to ``sqrt(2)`` times that; :func:`timing_resolution`
+counts two of those (about 3 ms) as the timing resolution of the logs against the file. Logs
+off a lattice (stamped on the grid, or unresolved) are left as they are.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ SCAN_STEP_S = 0.002
 """The coarse scan's step [s] before the bounded refinement (the fit's minimum is narrower
 than the search range and may not be the only one)."""
 RESOLUTION_Z = 2.0
-"""Standard deviations of the mean clock error counted as the logs' timing resolution."""
+"""Standard deviations of the logs' mean clock error against the file's (module docstring)
+counted as their timing resolution."""
 
 
 def _on_lattice(tr: Track) -> bool:
@@ -67,13 +70,15 @@ def clock_shift(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> float
 
 
 def timing_resolution(tracks: Sequence[Track]) -> float:
-    """The timing resolution [s] of the tracks together: the largest of the other tracks' own
-    and, for the lattice tracks, :data:`RESOLUTION_Z` standard deviations of their mean clock
-    error (each uniform over its window, independent of the others)."""
+    """The timing resolution [s] of the tracks together against the vehicle file: the largest
+    of the other tracks' own and, for the lattice tracks, :data:`RESOLUTION_Z` standard
+    deviations of their mean clock error (each uniform over its window, independent of the
+    others) less the file's (as uncertain: module docstring)."""
     w = [tr.timing.window for tr in tracks if _on_lattice(tr)]
     own = [tr.timing.resolution for tr in tracks if not _on_lattice(tr)]
     if w:
-        own.append(RESOLUTION_Z * math.sqrt(sum(x * x for x in w) / 12.0) / len(w))
+        mean_sd = math.sqrt(sum(x * x for x in w) / 12.0) / len(w)
+        own.append(RESOLUTION_Z * math.sqrt(2.0) * mean_sd)
     return max(own, default=0.0)
 
 

@@ -121,7 +121,7 @@ ID_ROUNDS = 3
 CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
-SOURCE_VERSION = "5"  # part of the identified vehicle's cache key (5: every leg excited)
+SOURCE_VERSION = "6"  # part of the identified vehicle's cache key (6: the clocks of 2026-12-22)
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
