@@ -50,6 +50,7 @@ from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
 from companion.modes.train import KERNELS, TrainOptions, run_train
+from companion.telemetry.schemas import finite_or_null
 from sim_autopilot.errors import SimAutopilotError
 from sysid.errors import SysidError
 from sysid.routines import RoutineError
@@ -506,7 +507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CompanionError, SysidError, SimAutopilotError) as exc:  # anything else is a bug
         print(f"companion {args.mode}: {exc}", file=sys.stderr)
         return 2
-    text = json.dumps(results, indent=2)
+    text = json.dumps(finite_or_null(results), indent=2, allow_nan=False)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text + "\n")

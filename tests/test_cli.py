@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -10,9 +11,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.telemetry.mcap_reader import read_flight_log, read_recording
+from companion.telemetry.schemas import finite_or_null
 from tests.paths import ROOT
 from tests.procs import sigint_default
 
@@ -137,3 +140,23 @@ def test_sim_autopilot_bad_emulator_file(tmp_path: Path) -> None:
     proc = run("sim_autopilot", "--emulator", str(bad), "--listen", "udpin://127.0.0.1:0")
     assert proc.returncode == 2
     assert "battery" in proc.stderr and "bogus" in proc.stderr
+
+
+def test_results_are_strict_json_with_null_for_what_was_not_measured() -> None:
+    """A summary with NaN (a median over no finished lap) and infinities becomes strict JSON:
+    ``null`` where Python's json would write the invalid tokens NaN and Infinity."""
+    results = {
+        "lap_time_s": math.nan,
+        "rows": [1.5, math.inf, np.float64(-math.inf)],
+        "n": np.int64(3),
+    }
+    text = json.dumps(finite_or_null(results), allow_nan=False)
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"invalid JSON token {token}")
+
+    assert json.loads(text, parse_constant=refuse) == {
+        "lap_time_s": None,
+        "rows": [1.5, None, None],
+        "n": 3,
+    }

@@ -62,6 +62,7 @@ from companion.mpcc.controller import sqp_options, structure_of
 from companion.mpcc.ocp import MpccOcp
 from companion.mpcc.solver import SqpSolver, build
 from companion.path.paths import named_path
+from companion.telemetry.schemas import finite_or_null
 
 log = logging.getLogger(__name__)
 
@@ -425,7 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_arguments(p)
     args = p.parse_args(argv)
     out = profile_lap(options_from_args(args))
-    text = json.dumps(out, indent=2)
+    text = json.dumps(finite_or_null(out), indent=2, allow_nan=False)
     args.json.write_text(text + "\n")
     print(text)
     return 0

@@ -393,19 +393,30 @@ BUS_CHANNELS: Final[Mapping[str, MessageSchema]] = {
 # -- encoding -------------------------------------------------------------------------------------
 
 
-def _clean(x: Any) -> Any:
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
+def finite_or_null(x: Any) -> Any:
+    """``x`` as strict JSON can hold it: every non-finite float ``None`` (``json.dumps`` would
+    write the invalid tokens ``NaN`` and ``Infinity``), mappings with string keys, tuples and
+    arrays lists, numpy scalars Python numbers."""
+    if isinstance(x, Mapping):
+        return {str(k): finite_or_null(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
+        return [finite_or_null(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [finite_or_null(v) for v in x.tolist()]
+    if isinstance(x, bool | np.bool_):
+        return bool(x)
+    if isinstance(x, int | np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        f = float(x)
+        return f if math.isfinite(f) else None
     return x
 
 
 def encode(message: Mapping[str, Any]) -> bytes:
     """Compact UTF-8 JSON of a message; non-finite floats become ``null``."""
-    return json.dumps(_clean(dict(message)), separators=(",", ":"), allow_nan=False).encode()
+    text = json.dumps(finite_or_null(dict(message)), separators=(",", ":"), allow_nan=False)
+    return text.encode()
 
 
 def decode(data: bytes | bytearray | memoryview) -> JsonObject:

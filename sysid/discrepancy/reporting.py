@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.telemetry.schemas import finite_or_null
 from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.diagnose import CHANNELS, Diagnosis, Finding
 from sysid.discrepancy.model import acc_windows, simulate_attitude
@@ -28,24 +29,6 @@ UNITS = {
     "pos_y": "m",
     "pos_z": "m",
 }
-
-
-def _clean(x: Any) -> Any:
-    """JSON-safe: non-finite floats become null, tuples lists, numpy scalars floats."""
-    if isinstance(x, Mapping):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_clean(v) for v in x.tolist()]
-    if isinstance(x, bool | np.bool_):
-        return bool(x)
-    if isinstance(x, int | np.integer):
-        return int(x)
-    if isinstance(x, float | np.floating):
-        f = float(x)
-        return f if math.isfinite(f) else None
-    return x
 
 
 def _fmt(v: float, digits: int = 4) -> str:
@@ -131,7 +114,7 @@ def report_dict(
         s: {c: v["after"] - v["before"] for c, v in chans.items()} for s, chans in d.fit.items()
     }
     sel = d.selection
-    out: dict[str, Any] = _clean(
+    out: dict[str, Any] = finite_or_null(
         {
             "verdict": d.verdict,
             "summary": summary_line(d),
