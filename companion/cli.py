@@ -43,6 +43,7 @@ from companion.flight.loop import FlightError
 from companion.link.mavlink_link import LinkError
 from companion.modes import campaign as campaign_mode
 from companion.modes import px4_bank as px4_bank_mode
+from companion.modes.arguments import add_vehicle_file_argument
 from companion.modes.demo import DemoOptions, run_demo
 from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
 from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
@@ -80,13 +81,9 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="the autopilot's MAVLink system id (default: whichever autopilot heartbeats)",
     )
-    p.add_argument(
-        "--config",
-        "--vehicle",
-        dest="config",
-        type=Path,
-        default=None,
-        help="vehicle TOML file, the companion's nominal model "
+    add_vehicle_file_argument(
+        p,
+        "vehicle TOML file, the companion's nominal model "
         "(default: vehicle/hovergames_sim.toml of the config folder)",
     )
     p.add_argument(

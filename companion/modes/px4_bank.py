@@ -54,6 +54,7 @@ from companion.config import VehicleParams, load_vehicle
 from companion.errors import CompanionError
 from companion.flight.testbed import detect
 from companion.link.mavlink_link import MavlinkLink
+from companion.modes.arguments import add_vehicle_file_argument
 from companion.modes.session import Session, SessionOptions
 from sysid.discrepancy.bank import Case, Outcome, confusion, score
 from sysid.discrepancy.cli import load_inputs
@@ -288,14 +289,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=list(DEFAULT_CASES),
         help="one case each, in order (seed --seed + its index)",
     )
-    p.add_argument(
-        "--config",
-        "--vehicle",
-        dest="config",
-        type=Path,
-        default=None,
-        help="the prior vehicle file (default vehicle/px4_sih_identified.toml)",
-    )
+    add_vehicle_file_argument(p, "the prior vehicle file (default vehicle/px4_sih_identified.toml)")
     p.add_argument("--duration", type=float, default=30.0, help="each flight's program [s]")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
