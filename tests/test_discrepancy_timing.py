@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 
 from companion.config import load_vehicle
 from companion.telemetry.flightlog import TIME_TOL_S, FlightLog
-from sysid.discrepancy.clocks import align_clocks, timing_resolution
+from sysid.discrepancy.clocks import align_clocks, common_error_sd, timing_resolution
 from sysid.discrepancy.data import LogInput, PrepOptions, Track, prepare
 from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
@@ -257,23 +257,69 @@ def test_a_delay_common_to_every_log_is_left_to_the_analysis() -> None:
     assert timing_resolution(tracks) < 0.6 * min(tr.timing.window for tr in tracks)
 
 
+def test_the_common_clock_error_is_known_to_the_windows_intersection() -> None:
+    """Known answers: moves that agree leave a whole window, moves a window apart pin it."""
+    w = [0.01] * 5
+    assert common_error_sd(w, [0.0] * 5) == pytest.approx(0.01 / math.sqrt(12.0))
+    assert common_error_sd(w, [0.0, 0.004, 0.001, 0.002, 0.0]) == pytest.approx(
+        0.006 / math.sqrt(12.0)
+    )
+    assert common_error_sd(w, [-0.005, 0.005, 0.0, 0.0, 0.0]) == 0.0
+    assert common_error_sd(w, [-0.006, 0.006, 0.0, 0.0, 0.0]) == 0.0  # noise: no intersection
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(0.002, 0.02), st.floats(-1.0, 1.0)), min_size=1, max_size=8),
+    st.floats(-0.01, 0.01),
+)
+def test_the_common_clock_error_spread_is_bounded_and_shift_invariant(
+    logs: list[tuple[float, float]], c: float
+) -> None:
+    w = [a for a, _ in logs]
+    moves = [0.5 * a * u for a, u in logs]  # within each half window
+    sd = common_error_sd(w, moves)
+    assert 0.0 <= sd <= min(w) / math.sqrt(12.0) + 1e-15
+    assert common_error_sd(w, [o + c for o in moves]) == pytest.approx(sd, abs=1e-12)
+
+
+def test_logs_whose_clocks_agree_resolve_timing_no_better_than_one_log() -> None:
+    """Two logs moved alike by the alignment: their errors did not average out, the common one
+    is known to a whole window; moved half a window apart, to the prior's spread."""
+    tracks, _ = _two_clocks(0.08)
+    w = [tr.timing.window for tr in tracks]
+    prior = timing_resolution(tracks)
+    agree = timing_resolution(tracks, {tr.name: 0.001 for tr in tracks})
+    apart = timing_resolution(tracks, {tracks[0].name: -0.25 * w[0], tracks[1].name: 0.25 * w[1]})
+    assert agree == pytest.approx(2.0 * math.sqrt(2.0) * min(w) / math.sqrt(12.0), rel=0.05)
+    assert agree > 1.3 * prior
+    assert apart == pytest.approx(prior)
+
+
 def test_the_attitude_model_is_refitted_on_the_command_timeline() -> None:
-    """Grid-held 20 Hz commands driving tau y' + y = k u(t - delay): the refit on the
-    reconstructed instants recovers k, tau and the delay from a file that had them wrong."""
+    """Grid-held 20 Hz commands driving tau y' + y = k u(t - delay), three logs whose clocks are
+    off by their own amounts: the refit on the reconstructed instants, alternating with the
+    clock alignment, recovers k and tau exactly from a file that had them wrong, and the delay
+    to the logs' mean clock error (what no analysis can tell from the vehicle's delay)."""
     tau, k, delay = 0.07, 0.95, 0.08
-    logs = []
-    for i, phase in enumerate((0.007, 0.029)):
+    logs, errors = [], []
+    for i, phase in enumerate((0.004, 0.017, 0.031)):
         t, u, ticks = _held(phase, 1500, np.random.default_rng(20 + i))
-        logs.append(LogInput(f"log{i}", _log(t, _exact_response(t, u, ticks, tau, k, delay), u)))
+        log = _log(t, _exact_response(t, u, ticks, tau, k, delay), u)
+        logs.append(LogInput(f"log{i}", log))
+        tr = prepare(logs[-1], i, PrepOptions(timing="infer", align=False))
+        idx = np.flatnonzero(np.diff(u, prepend=u[0]) != 0.0)
+        k_tick = np.searchsorted(ticks, t[idx] + 1e-12, side="right") - 1
+        errors.append(float(np.mean(tr.timing.lead[idx] - (t[idx] - ticks[k_tick]))))
+    assert np.ptp(errors) > 2e-3  # the logs are off by different amounts
     vehicle = load_vehicle(Path(__file__).resolve().parents[1] / "config/vehicle" / VEH)
     wrong = dataclasses.replace(
         vehicle,
         attitude=dataclasses.replace(vehicle.attitude, k_roll=1.2, tau_roll=0.12, delay=0.04),
     )
     att = fit_attitude_on_timeline(wrong, logs).attitude
-    # each log's clock is known to half its 10 ms window, each off by its own amount: the
-    # common delay takes their mean, what differs between them bends k and tau a little
-    assert att.k_roll == pytest.approx(k, rel=5e-3)
-    assert att.tau_roll == pytest.approx(tau, rel=5e-2)
-    assert att.delay == pytest.approx(delay, abs=5e-3)
+    # fitted as they are, the logs' responses a few ms apart average into a slower one
+    assert att.k_roll == pytest.approx(k, rel=1e-3)
+    assert att.tau_roll == pytest.approx(tau, rel=5e-3)
+    assert att.delay == pytest.approx(delay + float(np.mean(errors)), abs=3e-4)
     assert (att.k_pitch, att.tau_pitch) == (vehicle.attitude.k_pitch, vehicle.attitude.tau_pitch)

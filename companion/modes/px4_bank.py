@@ -13,9 +13,10 @@ takeoff, the random waypoints, low hover and additive attitude and thrust steps 
 
 1. **The simulation as given** is identified on clean flights, never typed from SIH's
    parameters: the vehicle file ``--config`` (default ``vehicle/px4_sih_identified.toml``,
-   identified by ``companion demo`` against this PX4), then the analysis' own refit rounds
-   (:func:`sysid.discrepancy.refit.refit_rounds`) on three training and two validation
-   flights. Written to ``DIR/simulation.json``.
+   identified by ``companion demo`` against this PX4), then refitted on :data:`ID_SETS` sets
+   of three training and two validation flights (:func:`sysid.discrepancy.refit.refit_on_clean`:
+   the attitude on the command timeline, then the analysis' own rounds). Written to
+   ``DIR/simulation.json``.
 2. **Each case** sets its hidden change as SIH parameters (SIH reads them again on every
    change), flies the bank's six flights (three training, two validation, one held out), asks
    ``diagnose`` to name it against the simulation as given, and is scored as the bank scores
@@ -40,6 +41,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -52,6 +54,8 @@ from tqdm import tqdm
 
 from companion.config import VehicleParams, load_vehicle
 from companion.errors import CompanionError
+from companion.flight import mission
+from companion.flight.loop import FlightError
 from companion.flight.testbed import detect
 from companion.link.mavlink_link import MavlinkLink
 from companion.modes.arguments import add_vehicle_file_argument
@@ -60,16 +64,21 @@ from sysid.discrepancy.bank import Case, Outcome, confusion, score
 from sysid.discrepancy.cli import load_inputs
 from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
-from sysid.discrepancy.refit import emulator_of, refit_rounds
+from sysid.discrepancy.refit import emulator_of, refit_on_clean
 from sysid.discrepancy.synth import FlightSpec
-from sysid.routines import fly_bank_flight
+from sysid.routines import RoutineError, fly_bank_flight
 from windnav_config import config_path
 
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 ID_SEED = 1_000_000  # the identification flights' seeds (never a case's)
 ID_ROUNDS = 2
+ID_SETS = 3
+"""Sets of a case's training and validation flights the simulation is identified on (more
+than a case holds: :mod:`sysid.discrepancy.refit`)."""
 CONTROL_PERIOD = 0.05  # [s] the companion's loop (20 Hz)
+FLIGHT_ATTEMPTS = 2
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -189,12 +198,39 @@ class Bank:
                 path = folder / f"{part}{k}.mcap"
                 if not (self.opts.reuse and path.is_file()):
                     meta = {"flight": f"{part}{k}", "seed": str(seed), "sih": json.dumps(sih)}
-                    with self._session(vehicle, path, meta) as s:
-                        _set(s.link, {**self.defaults, **sih})
-                        fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng([seed, k]))
-                    self.flights += 1
+                    self._fly_one(vehicle, path, meta, sih, spec, [seed, k])
                 logs.setdefault(part, []).extend(load_inputs([str(path)], None, 0.02))
         return logs
+
+    def _fly_one(
+        self,
+        vehicle: VehicleParams,
+        path: Path,
+        meta: dict[str, str],
+        sih: dict[str, float],
+        spec: FlightSpec,
+        seed: list[int],
+    ) -> None:
+        """One flight, flown again once if it fails (a real-time simulator sometimes misses
+        a takeoff: PX4 SIH once held short of the takeoff height for 30 s); a failed flight
+        is landed before the next try."""
+        for attempt in range(1, FLIGHT_ATTEMPTS + 1):
+            try:
+                with self._session(vehicle, path, meta) as s:
+                    _set(s.link, {**self.defaults, **sih})
+                    try:
+                        fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng(seed))
+                    except (FlightError, RoutineError):
+                        last = s.loop.last_state
+                        if last is not None and last.armed and not s.loop.halted:
+                            mission.land(s.loop)
+                        raise
+                self.flights += 1
+                return
+            except (FlightError, RoutineError) as exc:
+                if attempt == FLIGHT_ATTEMPTS:
+                    raise
+                log.warning("%s: %s; flying it again", path, exc)
 
     def restore(self, vehicle: VehicleParams) -> None:
         probe = self.opts.out / "restore.mcap"
@@ -206,9 +242,16 @@ class Bank:
 def identify_simulation(
     bank: Bank, prior: VehicleParams
 ) -> tuple[VehicleParams, str | None, list[str]]:
-    """The simulation as given (module docstring, step 1), from clean flights."""
-    logs = bank.fly(prior, bank.opts.out / "identification", ID_SEED, {}, ("train", "validate"))
-    return refit_rounds(prior, logs["train"], logs["validate"], ID_ROUNDS)
+    """The simulation as given (module docstring, step 1), from :data:`ID_SETS` sets of clean
+    flights."""
+    train: list[LogInput] = []
+    validate: list[LogInput] = []
+    for j in range(ID_SETS):
+        folder = bank.opts.out / ("identification" + (f"_{j + 1}" if j else ""))
+        logs = bank.fly(prior, folder, ID_SEED + j, {}, ("train", "validate"))
+        train += logs["train"]
+        validate += logs["validate"]
+    return refit_on_clean(prior, train, validate, ID_ROUNDS)
 
 
 def run_case(

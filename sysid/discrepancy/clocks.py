@@ -19,6 +19,15 @@ way, from logs whose clocks were as uncertain (the analysis cannot know that a f
 so a difference between the two is known to ``sqrt(2)`` times that; :func:`timing_resolution`
 counts two of those (about 3 ms) as the timing resolution of the logs against the file. Logs
 off a lattice (stamped on the grid, or unresolved) are left as they are.
+
+That spread is the prior's. The moves the alignment made say more: log ``i``'s error is the
+common error ``c`` less its move ``o_i``, and it lies in its window, so ``c`` lies in every
+``[o_i - w_i / 2, o_i + w_i / 2]``, uniformly on their intersection (:func:`common_error_sd`).
+When the logs' clocks ran at nearly the same phase their moves agree, the intersection is
+nearly a whole window, and the mean of their errors is as uncertain as one log's (RotorPy
+seed 5: five moves within 1 ms; their common 3 ms had been read as the vehicle's delay). The
+resolution takes the larger of the two spreads: moves spread by a vehicle that is not the
+model's would make the intersection narrower than the clocks alone do.
 """
 
 from __future__ import annotations
@@ -69,15 +78,29 @@ def clock_shift(tr: Track, P: Mapping[str, float], axes: Sequence[str]) -> float
     return float(res.x)
 
 
-def timing_resolution(tracks: Sequence[Track]) -> float:
+def common_error_sd(windows: Sequence[float], moves: Sequence[float]) -> float:
+    """Standard deviation [s] of the logs' common clock error given the moves ``moves`` [s]
+    the alignment made to logs with phase windows ``windows`` [s]: uniform on the intersection
+    of ``[o_i - w_i / 2, o_i + w_i / 2]`` (module docstring); 0 when they do not intersect."""
+    lo = max(o - 0.5 * w for o, w in zip(moves, windows, strict=True))
+    hi = min(o + 0.5 * w for o, w in zip(moves, windows, strict=True))
+    return max(hi - lo, 0.0) / math.sqrt(12.0)
+
+
+def timing_resolution(tracks: Sequence[Track], moves: Mapping[str, float] | None = None) -> float:
     """The timing resolution [s] of the tracks together against the vehicle file: the largest
     of the other tracks' own and, for the lattice tracks, :data:`RESOLUTION_Z` standard
-    deviations of their mean clock error (each uniform over its window, independent of the
-    others) less the file's (as uncertain: module docstring)."""
-    w = [tr.timing.window for tr in tracks if _on_lattice(tr)]
+    deviations of their mean clock error less the file's (as uncertain: module docstring).
+    That spread is the larger of the prior's (each error uniform over its window, independent
+    of the others) and, given the alignment's ``moves`` [s] by track name, the posterior's
+    (:func:`common_error_sd`)."""
+    lattice = [tr for tr in tracks if _on_lattice(tr)]
     own = [tr.timing.resolution for tr in tracks if not _on_lattice(tr)]
-    if w:
+    if lattice:
+        w = [tr.timing.window for tr in lattice]
         mean_sd = math.sqrt(sum(x * x for x in w) / 12.0) / len(w)
+        if moves is not None and all(tr.name in moves for tr in lattice):
+            mean_sd = max(mean_sd, common_error_sd(w, [moves[tr.name] for tr in lattice]))
         own.append(RESOLUTION_Z * math.sqrt(2.0) * mean_sd)
     return max(own, default=0.0)
 

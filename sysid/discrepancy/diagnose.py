@@ -330,7 +330,7 @@ class _Run:
                 power=power,
                 reason=reasons,
             )
-        res = timing_resolution([*self.train, *self.validate])
+        res = timing_resolution([*self.train, *self.validate], clock)
         # per-change uncertainty (a lattice fixes the pattern; only its constant part is open)
         jit = max(tr.timing.change_uncertainty for tr in self.validate)
         prob = Problem(

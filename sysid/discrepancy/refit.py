@@ -6,6 +6,12 @@ they leave, the analysis' own rounds take: each round diagnoses the clean traini
 validation flights, moves the vehicle file's parameters to its findings
 (:func:`.extend.vehicle_params_of`) and writes the effects a vehicle file cannot hold into an
 emulator file (:func:`.extend.emulator_toml`), until a round finds nothing to change.
+
+:func:`refit_on_clean` first refits the attitude on the command timeline
+(:mod:`.timeline_fit`): the rounds only move what passes the analysis' gates, and a first
+order plus delay fitted elsewhere (on the grid, on other flights) can be off by just less
+than that, which a clean case's flights then find in one case out of a few. The flights it
+is given should be more than a case's, for the same reason.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from sysid.discrepancy.catalog import CATALOG
 from sysid.discrepancy.data import LogInput
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.extend import emulator_toml, vehicle_params_of
+from sysid.discrepancy.timeline_fit import fit_attitude_on_timeline
 
 WIND_NONE = "wind_none.toml"
 """The wind file an identified emulator file names (no wind)."""
@@ -60,3 +67,17 @@ def refit_rounds(
             emulator = emulator_of(emulator_text)
             notes.append(f"  emulator effects: {structural}")
     return vehicle, emulator_text, notes
+
+
+def refit_on_clean(
+    vehicle: VehicleParams,
+    train: Sequence[LogInput],
+    validate: Sequence[LogInput],
+    rounds: int,
+) -> tuple[VehicleParams, str | None, list[str]]:
+    """The attitude refitted on the command timeline of every clean flight, then
+    :func:`refit_rounds` (module docstring)."""
+    vehicle = fit_attitude_on_timeline(vehicle, [*train, *validate])
+    note = f"attitude on the command timeline of {len(train) + len(validate)} flights: "
+    refitted, emulator_text, notes = refit_rounds(vehicle, train, validate, rounds)
+    return refitted, emulator_text, [note + str(vehicle.attitude), *notes]

@@ -10,8 +10,9 @@ our command abstraction, 20 Hz controller at a random phase, real-log timing thr
 :func:`.logtiming.degrade`). The vehicle file the diagnosis gets is **identified** from clean
 RotorPy flights with our own tools (:func:`identified_simulation`), never typed from RotorPy's
 constants: a hover trim gives the prior's thrust map, ``sysid.identify`` the attitude and
-thrust models from excitation flights, and the discrepancy analysis' own refit on those
-flights the rest (its updated vehicle, until it finds nothing or :data:`ID_ROUNDS` rounds).
+thrust models from excitation flights, and on :data:`ID_SETS` sets of flights flown with that
+file the attitude refit on the command timeline and the discrepancy analysis' own refit the
+rest (its updated vehicle, until it finds nothing or :data:`ID_ROUNDS` rounds).
 
 Seed ``s`` hides ``EFFECTS[s % len(EFFECTS)]`` as a RotorPy parameter change (:func:`draw`),
 magnitude calibrated to ``k`` noise standard deviations on its channel as the bank does
@@ -86,7 +87,7 @@ from sysid.discrepancy.causes.wind import draw_fan, fan_field
 from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.logtiming import degrade
-from sysid.discrepancy.refit import emulator_of, refit_rounds
+from sysid.discrepancy.refit import emulator_of, refit_on_clean
 from sysid.discrepancy.rotorpy_flight import (
     NOISE,
     PHYSICS_DT,
@@ -118,10 +119,12 @@ EFFECTS: tuple[str, ...] = (
 CONTROL_PERIOD = 0.05  # [s] the controller's clock (20 Hz), at a random phase
 ID_SEED = 1_000_000  # seeds of the identification flights (never a case's)
 ID_ROUNDS = 3
+ID_SETS = 3
+"""Sets of a case's training and validation flights the file is refitted on."""
 CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
-SOURCE_VERSION = "6"  # part of the identified vehicle's cache key (6: the clocks of 2026-12-22)
+SOURCE_VERSION = "9"  # the identified vehicle's cache key (9: refitted on 3 sets flown with it)
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
@@ -234,11 +237,11 @@ def identify_vehicle(
     """Identify the vehicle file from clean flights of ``truth`` (module docstring): the prior
     (:func:`prior_vehicle`), ``sysid.identify`` on excitation flights (attitude) and hover with
     weights (thrust map), the attitude refitted on the command timeline
-    (:mod:`.timeline_fit`), then the discrepancy analysis' base-parameter refit on the excitation
-    flights (:func:`.extend.vehicle_params_of`), the effects a vehicle file cannot hold (a
-    thrust lag: RotorPy's motors) written into an emulator file (:func:`.extend.emulator_toml`),
-    until it finds nothing. Returns the vehicle, that emulator file's text (None when no such
-    effect was found) and the notes of each step."""
+    (:mod:`.timeline_fit`) and again on flights flown with the file so far, then the discrepancy
+    analysis' base-parameter refit on those flights (:func:`.extend.vehicle_params_of`), the
+    effects a vehicle file cannot hold (a thrust lag: RotorPy's motors) written into an emulator
+    file (:func:`.extend.emulator_toml`), until it finds nothing. Returns the vehicle, that
+    emulator file's text (None when no such effect was found) and the notes of each step."""
     notes: list[str] = []
     prior = prior_vehicle(truth, mass)
     notes.append(f"prior: hover trim a_T {prior.thrust.a_T:.5f}, mass {mass} kg (weighed)")
@@ -252,11 +255,21 @@ def identify_vehicle(
     vehicle = ident.vehicle
     notes.append(f"sysid.identify: {vehicle}; not identified {dict(ident.not_identified)}")
     notes += [f"  {n}" for n in ident.notes]
-    vehicle = fit_attitude_on_timeline(vehicle, logs["train"])
+    vehicle = fit_attitude_on_timeline(vehicle, [*logs["train"], *logs["validate"]])
     notes.append(f"attitude on the command timeline: {vehicle.attitude}")
-    vehicle, emulator_text, rounds = refit_rounds(
-        vehicle, logs["train"], logs["validate"], ID_ROUNDS
-    )
+    # The first flights were flown on the prior: their commands, and so the best first order
+    # plus delay of a loop that is not one, differ from those of flights on this file. And a
+    # case has five logs: what the file was refitted on must resolve more than a case does,
+    # or an effect at a case's threshold (RotorPy's motor lag) is in the file by chance.
+    train: list[LogInput] = []
+    validate: list[LogInput] = []
+    for j in range(1, ID_SETS + 1):
+        more, _ = flights(
+            truth, vehicle, ID_SEED + j, duration=duration, which=("train", "validate")
+        )
+        train += more["train"]
+        validate += more["validate"]
+    vehicle, emulator_text, rounds = refit_on_clean(vehicle, train, validate, ID_ROUNDS)
     return vehicle, emulator_text, notes + rounds
 
 
