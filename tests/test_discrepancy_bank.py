@@ -17,12 +17,27 @@ from pathlib import Path
 import pytest
 
 from sysid.discrepancy import CAUSE_NAMES
-from sysid.discrepancy.bank import confusion, run_case
+from sysid.discrepancy.bank import calibrate, confusion, run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "config" / "vehicle" / "hovergames_sim.toml"
 IDEAL = ROOT / "config" / "emulator" / "ideal.toml"
 NO_WIND = ROOT / "config" / "wind" / "none.toml"
+
+
+def test_the_magnitude_is_calibrated_by_bisection_in_its_log() -> None:
+    """Known answers: size s^2 reaches 0.25 at 0.5; a size falling with the magnitude; a target
+    the range cannot reach gives the bound nearest to it."""
+    assert calibrate(lambda s: s * s, 0.01, 1.0, 0.25) == pytest.approx(0.5, rel=0.02)
+    assert calibrate(lambda s: 1.0 / s, 0.1, 10.0, 2.0, increasing=False) == pytest.approx(
+        0.5, rel=0.02
+    )
+    # a size that explodes near the end of its range (a loop losing its damping)
+    assert calibrate(lambda s: 1e-3 / (1.0 - s) ** 4, 0.02, 0.75, 0.01) == pytest.approx(
+        1.0 - 0.1**0.25, rel=0.03
+    )
+    assert calibrate(lambda s: s, 0.1, 1.0, 5.0) == 1.0
+    assert calibrate(lambda s: s, 0.1, 1.0, 0.01) == 0.1
 
 
 def _case(args: tuple[str, int]) -> object:

@@ -36,7 +36,7 @@ import math
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -167,6 +167,32 @@ def effect_size(vehicle: VehicleParams, logs: Sequence[LogInput], channel: str) 
     return float(np.sqrt(np.mean(e * e)))
 
 
+def calibrate(
+    size: Callable[[float], float],
+    lo: float,
+    hi: float,
+    target: float,
+    increasing: bool = True,
+    steps: int = 8,
+) -> float:
+    """The magnitude in ``[lo, hi]`` (> 0) whose ``size`` is ``target``: bisection in log
+    magnitude, ``steps`` halvings (the size is monotone in the magnitude, ``increasing`` or
+    not); the bound nearest to it when the range cannot reach it."""
+    a, b = math.log(lo), math.log(hi)
+    fa, fb = size(lo), size(hi)
+    if (fb if increasing else fa) <= target:
+        return hi if increasing else lo
+    if (fa if increasing else fb) >= target:
+        return lo if increasing else hi
+    for _ in range(steps):
+        m = 0.5 * (a + b)
+        if (size(math.exp(m)) < target) == increasing:
+            a = m
+        else:
+            b = m
+    return math.exp(0.5 * (a + b))
+
+
 def make_case(
     effect: str,
     seed: int,
@@ -193,23 +219,7 @@ def make_case(
         logs, _ = _flights(vehicle, hidden, s, seed, False, ("train",), duration, source)
         return effect_size(vehicle, logs["train"], ch)
 
-    # bisection in log magnitude (the size is monotone in the magnitude)
-    a, b = math.log(lo), math.log(hi)
-    fa, fb = size(lo), size(hi)
-    inc = hidden.increasing
-    if (fb if inc else fa) <= target:
-        s = hi if inc else lo
-    elif (fa if inc else fb) >= target:
-        s = lo if inc else hi
-    else:
-        for _ in range(8):
-            m = 0.5 * (a + b)
-            fm = size(math.exp(m))
-            if (fm < target) == inc:
-                a = m
-            else:
-                b = m
-        s = math.exp(0.5 * (a + b))
+    s = calibrate(size, lo, hi, target, hidden.increasing)
     reached = size(s)
     logs, truths = _flights(vehicle, hidden, s, seed, True, duration=duration, source=source)
     expected = hidden.param(s)

@@ -78,6 +78,7 @@ from sysid.discrepancy.bank import (
     CHANNEL_OF,
     Case,
     Outcome,
+    calibrate,
     confusion,
     effect_size,
     jobs_for,
@@ -122,6 +123,7 @@ ID_ROUNDS = 3
 ID_SETS = 3
 """Sets of a case's training and validation flights the file is refitted on."""
 CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
+CALIBRATION_STEPS = 5  # halvings of the magnitude's log range in the calibration
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
 SOURCE_VERSION = "9"  # the identified vehicle's cache key (9: refitted on 3 sets flown with it)
@@ -458,17 +460,9 @@ def make_case(
     def excess(s: float) -> float:
         return math.sqrt(max(size(s) ** 2 - b0**2, 1e-30))
 
-    lo, hi = hidden.s_range
-    s0 = math.sqrt(lo * hi)
-    e0 = excess(s0)
-    s1 = min(max(s0 * target / e0, lo), hi)
-    e1 = excess(s1)
-    s = s1
-    if abs(math.log(s1 / s0)) > 1e-6 and e1 != e0:  # power law through both points
-        p = math.log(e1 / e0) / math.log(s1 / s0)
-        if p > 0.1:
-            s = min(max(s1 * (target / e1) ** (1.0 / p), lo), hi)
-    reached = excess(s) if s != s1 else e1
+    # bisection (a power law through two points put a loop near its damping's end at 15x)
+    s = calibrate(excess, *hidden.s_range, target, steps=CALIBRATION_STEPS)
+    reached = excess(s)
     truth = hidden.apply(base, s)
     logs, truths = flights(truth, vehicle, seed, duration=duration, payload=hidden.payload(s))
     expected = hidden.expected(s)
