@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import subprocess
 import sys
 from collections import Counter
@@ -23,6 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "config" / "vehicle" / "hovergames_sim.toml"
 IDEAL = ROOT / "config" / "emulator" / "ideal.toml"
 NO_WIND = ROOT / "config" / "wind" / "none.toml"
+BACKGROUND_NICE = 10
+"""Niceness of this file's worker processes."""
 
 
 def test_the_magnitude_is_calibrated_by_bisection_in_its_log() -> None:
@@ -49,7 +52,8 @@ def _case(args: tuple[str, int]) -> object:
 def test_bank_one_seed_per_cause_and_clean_controls() -> None:
     jobs = [(CAUSE_NAMES[s % len(CAUSE_NAMES)], s) for s in range(200, 200 + len(CAUSE_NAMES))]
     jobs += [("clean", s) for s in range(200, 208)]
-    with mp.get_context("fork").Pool(2) as pool:
+    # below the real-time PX4 tests the other worker may be running (they fly on wall time)
+    with mp.get_context("fork").Pool(2, initializer=os.nice, initargs=(BACKGROUND_NICE,)) as pool:
         outcomes = pool.map(_case, jobs)
     print(confusion(outcomes))  # type: ignore[arg-type]
     hidden = [o for o in outcomes if o.effect != "clean"]  # type: ignore[attr-defined]

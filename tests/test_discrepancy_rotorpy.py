@@ -93,6 +93,7 @@ def test_bank_subset_cli(tmp_path: Path) -> None:
     out = tmp_path / "outcomes.json"
     env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
     cmd = [
+        "nice", "-n", "10",  # below the real-time PX4 tests the other worker may be running
         sys.executable, "-m", "sysid.discrepancy.rotorpy_source", "--seeds", "1",
         "--effects", "mass", "--duration", "15", "--id-duration", "15",
         "--jobs", "2", "--json", str(out),
