@@ -26,7 +26,9 @@ test: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/mypy
 	# two workers on the two cores; the PX4 tests share one worker (xdist_group "px4")
-	$(BIN)/pytest -q -n 2 --dist loadgroup
+	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not realtime_alone"
+	# the real-time MPCC lap on PX4 is scored on its clearance: alone, on a quiet machine
+	$(BIN)/pytest -q -m realtime_alone
 
 # The suite with a CPU hog on every core and SIGINT ignored (not in every CI run; must pass).
 stress: $(STAMP)

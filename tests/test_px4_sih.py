@@ -111,6 +111,7 @@ def _fly_routine(px4: px4_sih.Px4Instance, tmp_path: Path, routine: str, duratio
     return read_recording(summary["flights"][0]["record"]).flight_log()
 
 
+@pytest.mark.realtime_alone  # a starved companion answers late (README, "Limits")
 @pytest.mark.timeout(TEST_TIMEOUT_S)
 def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
     """The GP-MPCC flies the lemniscate around the thesis' obstacle on PX4 with the vehicle
