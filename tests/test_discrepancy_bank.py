@@ -117,13 +117,6 @@ def test_full_stack_flights_with_an_attitude_bias(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-@pytest.mark.xfail(
-    strict=True,
-    reason="a regression since the clock alignment leaves the logs' common shift to the "
-    "analysis (2026-12-22): these three logs' clocks ran at one phase, their common clock "
-    "error is a whole window, and a second-order loop (omega_n 50-54 rad/s, zeta 1.9-2.0) "
-    "takes it up where a delay is held back by the timing resolution",
-)
 def test_full_stack_clean_flights_give_none(tmp_path: Path) -> None:
     # 20 Hz setpoints held on the 50 Hz log grid: the change instants are reconstructed, a
     # constant timing offset below one sample is not reported, nor a statistically

@@ -23,7 +23,13 @@ from hypothesis import strategies as st
 
 from companion.config import load_vehicle
 from companion.telemetry.flightlog import TIME_TOL_S, FlightLog
-from sysid.discrepancy.clocks import align_clocks, common_error_sd, timing_resolution
+from sysid.discrepancy.clocks import (
+    CONSISTENT_TOL_S,
+    align_clocks,
+    clocks_explain,
+    common_error_sd,
+    timing_resolution,
+)
 from sysid.discrepancy.data import LogInput, PrepOptions, Track, prepare
 from sysid.discrepancy.logtiming import LoggerTiming, degrade
 from sysid.discrepancy.model import simulate_axis
@@ -229,19 +235,36 @@ def _roll_params(delay: float) -> dict[str, float]:
     return {"k_roll": 0.95, "tau_roll": 0.07, "bias_roll": 0.0, "delay": delay, "inv_rate": 0.0}
 
 
-def test_each_logs_clock_is_aligned_by_its_own_error_less_the_logs_mean() -> None:
-    """Each lattice's constant part is off by its own amount (up to half its window): the
-    alignment moves each log by its own error less the two logs' mean error, which it cannot
-    tell from the vehicle's delay; replayed with the delay moved by that mean, it is exact."""
+def test_clocks_that_explain_the_shifts_move_each_log_by_its_own_error() -> None:
+    """Each lattice's constant part is off by its own amount (up to half its window). With the
+    vehicle's own delay every log's best shift lies within its window, the clocks alone explain
+    them, and each log is moved by its whole error: replayed as given, it is exact."""
     tracks, errors = _two_clocks(0.08)
     assert abs(errors[0] - errors[1]) > 1e-3  # the logs are off by different amounts
-    mean_err = float(np.mean(errors))
-    ([first], [second]), moved = align_clocks(
+    ([first], [second]), moved, common = align_clocks(
         ([tracks[0]], [tracks[1]]), _roll_params(0.08), ["roll"]
     )
+    assert common == 0.0
     for tr, aligned, err in ((tracks[0], first, errors[0]), (tracks[1], second, errors[1])):
-        assert moved[tr.name] == pytest.approx(mean_err - err, abs=2e-4)
+        assert moved[tr.name] == pytest.approx(-err, abs=2e-4)
         assert aligned.timing.lead == pytest.approx(tr.timing.lead + moved[tr.name])
+    sim = simulate_axis(second, _roll_params(0.08), "roll")
+    m = second.att_mask
+    assert float(np.sqrt(np.mean((sim[m] - second.cols["roll"][m]) ** 2))) < 1e-4
+
+
+def test_the_identification_moves_each_log_by_its_error_less_the_logs_mean() -> None:
+    """Estimating the delay (``null_first=False``), the alignment moves each log by its own
+    error less the two logs' mean error, which it cannot tell from the vehicle's delay:
+    replayed with the delay moved by that mean, it is exact."""
+    tracks, errors = _two_clocks(0.08)
+    mean_err = float(np.mean(errors))
+    ([_], [second]), moved, common = align_clocks(
+        ([tracks[0]], [tracks[1]]), _roll_params(0.08), ["roll"], null_first=False
+    )
+    assert common == pytest.approx(-mean_err, abs=2e-4)
+    for tr, err in ((tracks[0], errors[0]), (tracks[1], errors[1])):
+        assert moved[tr.name] == pytest.approx(mean_err - err, abs=2e-4)
     sim = simulate_axis(second, _roll_params(0.08 + mean_err), "roll")
     m = second.att_mask
     assert float(np.sqrt(np.mean((sim[m] - second.cols["roll"][m]) ** 2))) < 1e-4
@@ -249,16 +272,31 @@ def test_each_logs_clock_is_aligned_by_its_own_error_less_the_logs_mean() -> Non
 
 def test_a_delay_common_to_every_log_is_left_to_the_analysis() -> None:
     """The vehicle's delay is 12 ms longer than the simulation's, more than half the phase
-    window: every log's best shift moves by as much, and the alignment hands the common part
-    back (the same moves as with the right delay) instead of absorbing half a window of it."""
+    window: no log's clock explains its shift, and the alignment hands the common part back
+    (the moves it makes when estimating the delay) instead of absorbing half a window of it;
+    with the right delay it hands back nothing."""
     tracks, _ = _two_clocks(0.092)
-    _, right = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.092), ["roll"])
-    _, wrong = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.080), ["roll"])
+    _, right, none_back = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.092), ["roll"])
+    _, estimated, _ = align_clocks(
+        ([tracks[0]], [tracks[1]]), _roll_params(0.092), ["roll"], null_first=False
+    )
+    _, wrong, back = align_clocks(([tracks[0]], [tracks[1]]), _roll_params(0.080), ["roll"])
+    assert none_back == 0.0
+    assert abs(back) == pytest.approx(0.012, abs=0.5 * max(tr.timing.window for tr in tracks))
     for name in right:
-        assert wrong[name] == pytest.approx(right[name], abs=3e-4)
+        assert wrong[name] == pytest.approx(estimated[name], abs=3e-4)
     # the old rule's resolution was the whole window; two logs already know the common part
     # (against a file as uncertain) to 2 sqrt(2) sd of their mean clock error, 0.58 windows
     assert timing_resolution(tracks) < 0.6 * min(tr.timing.window for tr in tracks)
+
+
+def test_the_clocks_explain_shifts_within_their_half_windows() -> None:
+    """Known answers: within the half windows (to the tolerance), and not beyond."""
+    w = [0.01, 0.008]
+    assert clocks_explain([0.005, -0.004], w)
+    assert clocks_explain([0.005 + 0.9 * CONSISTENT_TOL_S, 0.0], w)
+    assert not clocks_explain([0.0, -0.004 - 1.1 * CONSISTENT_TOL_S], w)
+    assert clocks_explain([], [])
 
 
 def test_the_common_clock_error_is_known_to_the_windows_intersection() -> None:

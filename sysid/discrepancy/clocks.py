@@ -28,6 +28,17 @@ nearly a whole window, and the mean of their errors is as uncertain as one log's
 seed 5: five moves within 1 ms; their common 3 ms had been read as the vehicle's delay). The
 resolution takes the larger of the two spreads: moves spread by a vehicle that is not the
 model's would make the intersection narrower than the clocks alone do.
+
+The analysis tests the simulation as given first: when every reference log's best shift lies
+within its half window (:func:`clocks_explain`), the clocks' errors alone explain them, no
+timing change of the vehicle is needed, and each log is moved by its whole shift. Handing the
+mean back then only hands the analysis a shift the data do not ask for: three lockstep
+emulator flights run their clocks at one phase, their common error is known to a whole window,
+and a second-order loop fitted that handed-back shift on clean flights. Only when some shift
+lies outside its window is the mean handed back. The identification
+(:mod:`.timeline_fit`) estimates the vehicle's delay instead of testing it and always hands
+the mean back (``null_first=False``): absorbed, the file's prior delay would stand whenever it
+is less than a window wrong.
 """
 
 from __future__ import annotations
@@ -50,6 +61,9 @@ change moves every log's shift by as much."""
 SCAN_STEP_S = 0.002
 """The coarse scan's step [s] before the bounded refinement (the fit's minimum is narrower
 than the search range and may not be the only one)."""
+CONSISTENT_TOL_S = 5e-4
+"""How far [s] beyond its half window a log's best shift may lie and still be taken for its
+clock's error alone (the shift's own scatter, a fraction of a ms)."""
 RESOLUTION_Z = 2.0
 """Standard deviations of the logs' mean clock error against the file's (module docstring)
 counted as their timing resolution."""
@@ -105,18 +119,29 @@ def timing_resolution(tracks: Sequence[Track], moves: Mapping[str, float] | None
     return max(own, default=0.0)
 
 
+def clocks_explain(shifts: Sequence[float], windows: Sequence[float]) -> bool:
+    """Whether the logs' clock errors alone explain their best shifts [s]: every shift within
+    its half window [s], to :data:`CONSISTENT_TOL_S` (module docstring)."""
+    return all(abs(s) <= 0.5 * w + CONSISTENT_TOL_S for s, w in zip(shifts, windows, strict=True))
+
+
 def align_clocks(
     groups: Sequence[Sequence[Track]],
     P: Mapping[str, float],
     axes: Sequence[str],
     reference: int = 2,
-) -> tuple[list[list[Track]], dict[str, float]]:
-    """Each group of tracks with its lattice clocks aligned (module docstring; the common part
-    is the mean shift of the first ``reference`` groups' lattice tracks), and the offset [s]
-    applied to each lattice track, by name."""
+    null_first: bool = True,
+) -> tuple[list[list[Track]], dict[str, float], float]:
+    """Each group of tracks with its lattice clocks aligned, the offset [s] applied to each
+    lattice track by name, and the common shift [s] handed back to the analysis (module
+    docstring: the mean shift of the first ``reference`` groups' lattice tracks, or 0 when
+    ``null_first`` and their clocks explain their shifts)."""
     shifts = {tr.name: clock_shift(tr, P, axes) for trs in groups for tr in trs if _on_lattice(tr)}
-    ref = [shifts[tr.name] for trs in groups[:reference] for tr in trs if tr.name in shifts]
-    common = float(np.mean(ref)) if ref else 0.0
+    ref = [tr for trs in groups[:reference] for tr in trs if tr.name in shifts]
+    ref_shifts = [shifts[tr.name] for tr in ref]
+    common = float(np.mean(ref_shifts)) if ref else 0.0
+    if null_first and clocks_explain(ref_shifts, [tr.timing.window for tr in ref]):
+        common = 0.0
     offsets: dict[str, float] = {}
     out: list[list[Track]] = []
     for trs in groups:
@@ -128,4 +153,4 @@ def align_clocks(
                 tr = with_timing(tr, tr.timing.shifted(offsets[tr.name]))
             aligned.append(tr)
         out.append(aligned)
-    return out, offsets
+    return out, offsets, common

@@ -272,7 +272,7 @@ class _Run:
         P0 = nominal_params(v, self.effects)
         T = assess(self.train, self.validate, v.body.radius, v.thrust.U_ref)
         notes = list(T.notes)
-        (self.train, self.validate, self.holdout), clock = align_clocks(
+        (self.train, self.validate, self.holdout), clock, common = align_clocks(
             (self.train, self.validate, self.holdout), P0, T.axes
         )
         for tr in (*self.train, *self.validate, *self.holdout):
@@ -292,7 +292,12 @@ class _Run:
                 notes.append(
                     f"log {tr.name}: command clock moved {1000 * clock[tr.name]:+.1f} ms within "
                     f"its {1000 * tr.timing.window:.1f} ms phase window, to its attitude response "
-                    "(less the logs' common shift, which is the vehicle's)"
+                    + (
+                        f"(less the logs' common {1000 * common:+.1f} ms, left to the analysis as "
+                        "the vehicle's: the clocks alone do not explain it)"
+                        if common
+                        else "(the clocks' errors alone explain every log's shift)"
+                    )
                 )
         ctx = make_context(v, self.effects, self.train) if self.train else None
         tracks = {"train": self.train, "validate": self.validate, "holdout": self.holdout}

@@ -60,7 +60,7 @@ def fit_attitude_on_timeline(vehicle: VehicleParams, logs: Sequence[LogInput]) -
     x = np.clip([P0[k] for k in keys], lo, hi)
     for _ in range(ALIGN_ROUNDS):
         P = {**P0, **dict(zip(keys, x.tolist(), strict=True))}
-        aligned = align_clocks([tracks], P, axes, reference=1)[0][0]
+        aligned = align_clocks([tracks], P, axes, reference=1, null_first=False)[0][0]
 
         def residuals(x: np.ndarray, aligned: list[Track] = aligned) -> np.ndarray:
             P = {**P0, **dict(zip(keys, x.tolist(), strict=True))}
