@@ -160,6 +160,11 @@ def test_train_on_the_recording_recovers_the_constant_wind(
     assert len(result["segments"]) == 1 and result["samples"] > 50
     assert result["mse"] < 0.01
     assert result["mse_d_vx"] < 0.01 and result["mse_d_vy"] < 0.01
+    err = result["sample_error"]  # the samples against the constant field at their positions
+    assert set(err) == {"d_vx", "d_vy"}
+    for name in err:
+        assert abs(err[name]["bias"]) < 0.1 and 0.0 < err[name]["sd"] < 0.5
+        assert -1.0 <= err[name]["lag1"] <= 1.0
     gp = GPMap.load(tmp_path / "gp.npz")
     mean, _ = gp.predict(tr.eval_grid((-2.5, 2.5, -2.5, 2.5)).points)
     assert abs(float(mean[:, 0].mean()) - 1.0) < 0.1 and abs(float(mean[:, 1].mean())) < 0.1

@@ -13,6 +13,7 @@ from companion.gp.calibration import (
     coverage,
     cross_validate,
     difference_noise,
+    error_statistics,
     fold_labels,
     variance_scale,
 )
@@ -35,6 +36,26 @@ def test_difference_noise_skips_gaps_between_flights() -> None:
     assert np.allclose(difference_noise(t, d), 1e-4)  # the jump is no noise (floor)
     with pytest.raises(CalibrationError, match="pairs"):
         difference_noise(np.array([0.0, 5.0]), np.zeros((2, 2)))
+
+
+def test_error_statistics_recover_a_biased_first_order_process() -> None:
+    """AR(1) errors, phi 0.7 and 0 per output, with a bias: lag-1 correlation phi, sd the
+    stationary sqrt(s^2 / (1 - phi^2)); a gap between flights is no pair."""
+    rng = np.random.default_rng(1)
+    n, phi, s = 20000, np.array([0.7, 0.0]), np.array([0.1, 0.05])
+    e = np.zeros((n, 2))
+    for i in range(1, n):
+        e[i] = phi * e[i - 1] + s * rng.standard_normal(2)
+    t = 0.25 * np.arange(n)
+    t[n // 2 :] += 100.0  # a second flight
+    got = error_statistics(t, e + np.array([0.02, -0.01]))
+    assert got["lag1"] == pytest.approx(phi, abs=0.02)
+    assert got["sd"] == pytest.approx(s / np.sqrt(1.0 - phi**2), rel=0.05)
+    assert got["bias"] == pytest.approx([0.02, -0.01], abs=0.01)
+    flat = error_statistics(t[:10], np.zeros((10, 2)))
+    assert flat["lag1"].tolist() == [0.0, 0.0]  # constant errors: no correlation to speak of
+    with pytest.raises(CalibrationError, match="pairs"):
+        error_statistics(np.array([0.0, 5.0]), np.zeros((2, 2)))
 
 
 def test_fold_labels_are_contiguous_blocks_dealt_round_robin() -> None:

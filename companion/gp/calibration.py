@@ -59,6 +59,17 @@ def difference_noise(t: ArrayLike, d: ArrayLike, max_gap_s: float = 0.3) -> Floa
     apart in time than ``max_gap_s``, or not increasing (another flight or segment), are left
     out.
     """
+    dv, keep = _consecutive(t, d, max_gap_s)
+    diff = np.diff(dv, axis=0)[keep]
+    out: FloatArray = np.maximum(0.5 * np.mean(diff**2, axis=0), NOISE_FLOOR)
+    return out
+
+
+def _consecutive(
+    t: ArrayLike, d: ArrayLike, max_gap_s: float
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """``d`` (N, 2) as floats and the mask (N - 1,) of the consecutive pairs of one flight:
+    increasing times at most ``max_gap_s`` [s] apart (at least 2 of them)."""
     tv = np.asarray(t, dtype=np.float64)
     dv = np.asarray(d, dtype=np.float64)
     if tv.ndim != 1 or dv.shape != (tv.size, 2):
@@ -68,9 +79,27 @@ def difference_noise(t: ArrayLike, d: ArrayLike, max_gap_s: float = 0.3) -> Floa
         raise CalibrationError(
             f"{int(keep.sum())} consecutive sample pairs within {max_gap_s} s: need at least 2"
         )
-    diff = np.diff(dv, axis=0)[keep]
-    out: FloatArray = np.maximum(0.5 * np.mean(diff**2, axis=0), NOISE_FLOOR)
-    return out
+    return dv, keep
+
+
+def error_statistics(
+    t: ArrayLike, error: ArrayLike, max_gap_s: float = 0.3
+) -> dict[str, FloatArray]:
+    """Per output (2,): ``bias`` (mean), ``sd`` and ``lag1`` (the correlation of consecutive
+    samples of one flight, :func:`difference_noise`'s pairs) of the samples' errors (N, 2)
+    against a known true field, in the samples' units.
+
+    The GP's noise model is white and unbiased: ``bias`` and ``lag1`` near 0. Positively
+    correlated errors carry less information than the GP counts, about ``(1 - lag1) / (1 +
+    lag1)`` of it for a first-order process, so its variance comes out too small near the data.
+    """
+    e, keep = _consecutive(t, error, max_gap_s)
+    a, b = e[:-1][keep], e[1:][keep]
+    lag1 = np.array(
+        [float(np.corrcoef(a[:, o], b[:, o])[0, 1]) if np.ptp(a[:, o]) > 0 else 0.0
+         for o in range(2)]
+    )  # fmt: skip
+    return {"bias": e.mean(axis=0), "sd": e.std(axis=0), "lag1": lag1}
 
 
 def fold_labels(n: int, folds: int, blocks_per_fold: int) -> NDArray[np.int64]:
@@ -176,6 +205,7 @@ __all__ = [
     "coverage",
     "cross_validate",
     "difference_noise",
+    "error_statistics",
     "fold_labels",
     "variance_scale",
 ]

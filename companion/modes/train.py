@@ -26,8 +26,10 @@ Evaluation, on the 0.5 m grid over the 20 m x 20 m field (41 x 41 points): uncer
 thesis' 2 sigma of the latent (noise-free) GP, ``mean_unc_2sigma`` averaged over the grid and
 both outputs, ``max_unc_2sigma`` the largest over both; with the true field (``--truth-wind``,
 evaluated from the emulator's own wind model, here in the composition root only) the MSE per
-output and averaged, and the fraction of the grid where the truth lies within the 2-sigma
-band of the GP (thesis section 2-4-3), per output and for both at once.
+output and averaged, the fraction of the grid where the truth lies within the 2-sigma
+band of the GP (thesis section 2-4-3), per output and for both at once, and ``sample_error``:
+the samples' bias, standard deviation and lag-1 autocorrelation against the truth at their
+positions (the GP's noise model assumes white, unbiased samples).
 """
 
 from __future__ import annotations
@@ -47,7 +49,12 @@ from numpy.typing import NDArray
 from companion.config import VehicleParams
 from companion.errors import CompanionError
 from companion.explore.active import ENVIRONMENT, Bounds, candidate_grid
-from companion.gp.calibration import Calibration, cross_validate, difference_noise
+from companion.gp.calibration import (
+    Calibration,
+    cross_validate,
+    difference_noise,
+    error_statistics,
+)
 from companion.gp.disturbance import DisturbanceError, DisturbanceSamples, disturbance_samples
 from companion.gp.model import OUTPUTS, GPMap, Kernel
 from companion.model.quadrotor import NominalModel
@@ -118,6 +125,22 @@ def truth_on_grid(wind_file: Path, grid: EvalGrid) -> FloatArray:
 
     AX, AY = evaluate_on_grid(load_wind(wind_file), grid.xs, grid.ys)
     return np.column_stack([AX.ravel(), AY.ravel()])
+
+
+def truth_at(wind_file: Path, xy: FloatArray) -> FloatArray:
+    """The emulator's mean wind field ``(a_x, a_y)`` [m/s^2] at the points ``xy`` (N, 2) [m]
+    (:func:`truth_on_grid`'s model, at the samples' positions)."""
+    from sim_autopilot.wind import load_wind
+
+    wind = load_wind(wind_file)
+    return np.array([wind.acc(float(x), float(y)) for x, y in xy], dtype=np.float64).reshape(-1, 2)
+
+
+def sample_error(samples: DisturbanceSamples, wind_file: Path) -> dict[str, dict[str, float]]:
+    """How the samples differ from the true field at their positions, per output: bias, sd
+    [m/s^2] and lag-1 autocorrelation (:func:`companion.gp.calibration.error_statistics`)."""
+    stats = error_statistics(samples.t, samples.d - truth_at(wind_file, samples.xy))
+    return {name: {key: float(v[o]) for key, v in stats.items()} for o, name in enumerate(OUTPUTS)}
 
 
 def emulator_wind_file(emulator: Path | None, wind: Path | None) -> Path:
@@ -470,6 +493,8 @@ def run_train(opts: TrainOptions) -> dict[str, Any]:
         **hyperparameters(gp),
         **metrics,
     }
+    if opts.truth_wind is not None:
+        results["sample_error"] = sample_error(samples, opts.truth_wind)
     if opts.exact:
         results["exact"] = exact_comparison(samples, grid, truth, kernel, seed=opts.seed)
     if opts.out is not None:
