@@ -96,13 +96,12 @@ def _rows_with_jitter(
     return FlightLog({"t": stamp, **cols, "roll_cmd": u, "thrust_cmd": np.full(n, 0.5)}), ticks
 
 
-# Derandomized (the same examples every run) since CI's run of 2026-12-22 found phase
-# 0.0078125, seed 760: there the period fitted to the stamps is 8e-5 off and the leads drift by
-# 2.5 ms over the log, beyond the 1 ms this asserts; a known defect of timing's period fit,
-# not fixed yet.
 @settings(max_examples=20, deadline=None, derandomize=True)
 @given(phase=st.floats(0.0, T_CTRL * 0.999), seed=st.integers(0, 2**16))
 @example(phase=TIME_TOL_S + 1e-10, seed=10)  # next to the tolerance (hypothesis hit 1e-9)
+# CI's run of 2026-12-22: the widest phase window tilted the lattice, its period 8e-5 off, and
+# the leads drifted by 2.5 ms over the log; the period is now a least-squares fit
+@example(phase=0.0078125, seed=760)
 def test_the_clock_of_jittered_rows_is_recovered_from_their_stamps(phase: float, seed: int) -> None:
     assume(_tick_off_the_tolerance(phase))
     # held on the grid, a row stamped just after its instant shows its change a step late

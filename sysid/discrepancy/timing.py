@@ -14,8 +14,9 @@ and their whole fractions are candidates, and the lowest that explains :data:`CO
 the changes is taken (a clock whose period is less than twice a change's interval would
 explain any changes by chance and is not considered). The phase comes from the intersection
 of the intervals ``(t_i - h, t_i]``, widened by :data:`JITTER` for stamp jitter; a scan
-near the candidate finds the lattice, a linear program its period and phase exactly (those
-with the widest phase window).
+near the candidate finds the lattice, and its period and phase are those with the widest phase
+window (a linear program) on the grid's exact intervals, or from a least-squares fit of the
+intervals' midpoints on their tick numbers on the rows' jittered stamps.
 
 The reconstruction gives each change its tick, so the leads are the ticks' distance to the
 grid instants, pattern and constant part (on a 20 Hz clock held on a 50 Hz grid they
@@ -166,7 +167,7 @@ def _strongest_line(x: FloatArray, h: float, f_lo: float, f_hi: float, span: flo
 
 
 def _best_period(
-    lo: FloatArray, w: FloatArray, fc: float, half: float
+    lo: FloatArray, w: FloatArray, fc: float, half: float, exact: bool
 ) -> tuple[float, float, float, float]:
     """(consistency, phase, width, period) of the best lattice with a frequency within
     ``fc +- half`` [Hz]: a coarse scan, then a fine one around its best. A lattice off by
@@ -182,17 +183,23 @@ def _best_period(
     step = float(coarse[1] - coarse[0])
     f_best = 1.0 / scan(coarse)[3]
     cons, phase, _, T = scan(np.linspace(f_best - step, f_best + step, 17))
-    return (cons, *_widest_lattice(lo, w, phase, T))
+    return (cons, *_fitted_lattice(lo, w, phase, T, exact))
 
 
-def _widest_lattice(
-    lo: FloatArray, w: FloatArray, phase: float, T: float
+def _fitted_lattice(
+    lo: FloatArray, w: FloatArray, phase: float, T: float, exact: bool
 ) -> tuple[float, float, float]:
-    """(phase, width, period) of the lattice with the widest phase window that keeps every
-    change the lattice ``phase + k T`` explains on its tick: the window's width
-    ``min_j (hi_j - k_j T) - max_j (lo_j - k_j T)`` is concave in ``T``, so a linear program
-    (variables ``T``, the window ``[a, b]``) finds the best period exactly, where a scan only
-    gets near it. Falls back to the given lattice when no change is explained."""
+    """(phase, width, period) of the lattice fitted to the changes the lattice ``phase + k T``
+    explains (falls back to the given lattice when none is).
+
+    ``exact``: the intervals are the hold's own bounds (the grid's), so every tick lies inside
+    its interval and the lattice with the widest phase window is the right one; the width
+    ``min_j (hi_j - k_j T) - max_j (lo_j - k_j T)`` is concave in ``T``, and a linear program
+    finds it exactly. Otherwise (rows' stamps, widened for their jitter) the widest window tilts
+    the lattice towards the widened ends (2026-12-22: the period 8e-5 off, 2.5 ms of drift over
+    a 30 s log): the period is the least-squares slope of the intervals' midpoints on their tick
+    numbers, and the window the one it leaves (the linear program when outlying intervals leave
+    it none)."""
     t0 = float(lo.min())
     lo0 = lo - t0
     k = np.ceil((lo0 - (phase - t0) % T) / T - 1e-9)
@@ -201,6 +208,11 @@ def _widest_lattice(
     if on.sum() < 2:
         return phase, 0.0, T
     kj, lo_on, hi_on = k[on], lo0[on], lo0[on] + w[on]
+    if not exact:
+        T_ls = float(np.polyfit(kj, 0.5 * (lo_on + hi_on), 1)[0])
+        a, b = float(np.max(lo_on - kj * T_ls)), float(np.min(hi_on - kj * T_ls))
+        if b > a and 0.9 * T <= T_ls <= 1.1 * T:
+            return float(np.mod(0.5 * (a + b) + t0, T_ls)), b - a, T_ls
     ones, zeros = np.ones(len(kj)), np.zeros(len(kj))
     # x = (T, a, b): maximise b - a; a + k T >= lo_j, b + k T <= hi_j
     A = np.block([[-kj[:, None], -ones[:, None], zeros[:, None]],
@@ -227,7 +239,8 @@ def infer_timing(
     n = len(t)
     unresolved = CommandTiming("unresolved", h, np.zeros(n), h, 1.0)
     eps = JITTER * h
-    if stamps is not None and len(stamps):
+    exact = stamps is None or not len(stamps)
+    if stamps is not None and not exact:
         lo, w = stamps.before - eps, stamps.after - stamps.before + 2.0 * eps
         shown = stamps.after  # the row that first holds the new value
     else:  # the grid's intervals, of one step exactly (ties at the grid instants stay exact)
@@ -252,7 +265,7 @@ def infer_timing(
     for fc in cands:  # the lower lattice first
         if width > 0.5 / fc:
             break  # a lattice this dense explains any changes by chance: not informative
-        cons, phase, pw, T = _best_period(lo, w, fc, 0.5 / span)
+        cons, phase, pw, T = _best_period(lo, w, fc, 0.5 / span, exact)
         if cons >= CONSISTENT:
             best = (cons, phase, pw, T)
             break
