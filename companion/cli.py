@@ -50,7 +50,7 @@ from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
 from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
-from companion.modes.train import KERNELS, TrainOptions, run_train
+from companion.modes.train import KERNELS, UNCERTAINTIES, TrainOptions, run_train
 from companion.telemetry.schemas import finite_or_null
 from sim_autopilot.errors import SimAutopilotError
 from sysid.errors import SysidError
@@ -332,6 +332,13 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
         help="exploration iterations behind the data (batch size 10 x this; default: estimated)",
     )
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="write the pictures here")
+    p.add_argument(
+        "--uncertainty",
+        choices=UNCERTAINTIES,
+        default="scaled",
+        help="scaled: latent variance scaled on held-out samples (default); correlated: noise "
+        "inflated for the samples' correlation, held-out coverage checked only",
+    )
 
 
 def default_record(mode: str) -> Path:
@@ -440,6 +447,7 @@ def _train(args: argparse.Namespace) -> dict[str, Any]:
             out=args.out,
             seed=args.seed,
             iterations=args.iterations,
+            uncertainty=args.uncertainty,
         )
     )
 

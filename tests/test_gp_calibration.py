@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from companion.gp.calibration import (
     TWO_SIGMA_MASS,
     CalibrationError,
+    correlated_noise,
     coverage,
     cross_validate,
     difference_noise,
@@ -56,6 +57,16 @@ def test_error_statistics_recover_a_biased_first_order_process() -> None:
     assert flat["lag1"].tolist() == [0.0, 0.0]  # constant errors: no correlation to speak of
     with pytest.raises(CalibrationError, match="pairs"):
         error_statistics(np.array([0.0, 5.0]), np.zeros((2, 2)))
+
+
+def test_correlated_noise_inflates_by_the_information_lost() -> None:
+    """Known answers: lag-1 0.5 counts a third of the samples, 3x the noise; 0 and negative
+    correlations leave it; the bound keeps a near-1 correlation finite."""
+    got = correlated_noise([0.01, 0.02], [0.5, -0.3])
+    assert got == pytest.approx([0.03, 0.02])
+    assert correlated_noise([0.01, 0.01], [1.0, 0.0])[0] == pytest.approx(0.01 * 1.95 / 0.05)
+    with pytest.raises(CalibrationError, match="expected"):
+        correlated_noise([0.01], [0.5, 0.5])
 
 
 def test_fold_labels_are_contiguous_blocks_dealt_round_robin() -> None:
@@ -137,3 +148,36 @@ def test_cross_validation_inflates_an_overconfident_model() -> None:
     )
     assert cal.variance_scale == pytest.approx([16.0, 16.0], rel=0.15)
     assert np.all(cal.heldout_raw < 0.6) and np.allclose(cal.heldout, TWO_SIGMA_MASS, atol=0.01)
+
+
+def test_correlated_uncertainty_inflates_the_noise_and_applies_no_scale() -> None:
+    """Samples along a lawnmower path (0.25 s, 0.5 m apart) of a smooth field with AR(1) errors
+    (lag-1 0.7): the first fit's residuals show the correlation, the map is trained with the
+    noise inflated by it, its variance scale stays 1 (the held-out fit is reported only), and
+    its latent variance is larger than the white-noise map's."""
+    from companion.gp.disturbance import DisturbanceSamples
+    from companion.modes.train import TrainModeError, fit_map
+
+    rng = np.random.default_rng(5)
+    lanes = [np.column_stack([np.linspace(-5, 5, 21)[:: 1 if k % 2 else -1], np.full(21, y)])
+             for k, y in enumerate(np.linspace(-5, 5, 11))]  # fmt: skip
+    xy = np.concatenate(lanes)
+    n = len(xy)
+    e = np.zeros((n, 2))
+    for i in range(1, n):
+        e[i] = 0.7 * e[i - 1] + 0.1 * rng.standard_normal(2)
+    d = np.column_stack([np.sin(0.4 * xy[:, 0]), 0.5 * np.cos(0.3 * xy[:, 1])]) + e
+    samples = DisturbanceSamples(0.25 * np.arange(n), xy, d)
+    white = fit_map(samples, "matern15", seed=0, iterations=4)
+    corr = fit_map(samples, "matern15", seed=0, iterations=4, uncertainty="correlated")
+    assert corr.residual_lag1 is not None and np.all(corr.residual_lag1 > 0.3)
+    assert corr.config is not None and white.config is not None
+    assert np.all(np.array(corr.config.fixed_noise) > 2.0 * np.array(white.config.fixed_noise))
+    assert corr.gp.variance_scale.tolist() == [1.0, 1.0]
+    summary = corr.calibration_summary()
+    assert summary["uncertainty"] == "correlated" and not summary["variance_scale_applied"]
+    _, v_white = white.gp.with_variance_scale([1.0, 1.0]).predict(xy)
+    _, v_corr = corr.gp.predict(xy)
+    assert np.median(v_corr) > 1.3 * np.median(v_white)
+    with pytest.raises(TrainModeError, match="uncertainty"):
+        fit_map(samples, uncertainty="sometimes")  # type: ignore[arg-type]

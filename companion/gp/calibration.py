@@ -22,6 +22,14 @@ held-out residuals ``r = d - mean`` within the 2-sigma band of a new measurement
 
 (``q >= q_min``: a model that is honest already keeps ``q`` near 1). The map flown and judged
 is the one trained on all samples with ``variance_scale = q``.
+
+**Correlated samples** (:func:`correlated_noise`, ``companion train --uncertainty
+correlated``). The samples' errors are not independent: against the true field the crossing
+fans' samples, 0.25 s apart, are correlated at 0.65-0.70 between neighbours, so they carry
+about a fifth of the information a white-noise GP counts, and its variance near the data is
+too small by as much. The alternative to a fitted scale trains the GP with the noise inflated
+by that factor, the correlation estimated from the residuals of a first fit at the samples,
+and applies no scale; the held-out coverage is then a check, not a fit.
 """
 
 from __future__ import annotations
@@ -62,6 +70,20 @@ def difference_noise(t: ArrayLike, d: ArrayLike, max_gap_s: float = 0.3) -> Floa
     dv, keep = _consecutive(t, d, max_gap_s)
     diff = np.diff(dv, axis=0)[keep]
     out: FloatArray = np.maximum(0.5 * np.mean(diff**2, axis=0), NOISE_FLOOR)
+    return out
+
+
+def correlated_noise(noise: ArrayLike, lag1: ArrayLike, max_lag1: float = 0.95) -> FloatArray:
+    """The white noise variance (2,) that carries the information of samples of noise variance
+    ``noise`` (2,) whose errors are correlated at ``lag1`` (2,) between neighbours: for a
+    first-order process the samples count ``(1 - r) / (1 + r)`` times as much as independent
+    ones, so ``noise (1 + r) / (1 - r)``, ``r = clip(lag1, 0, max_lag1)`` (a negative
+    correlation is not credited)."""
+    nz = np.asarray(noise, dtype=np.float64)
+    r = np.clip(np.asarray(lag1, dtype=np.float64), 0.0, max_lag1)
+    if nz.shape != (2,) or r.shape != (2,):
+        raise CalibrationError(f"noise {nz.shape}, lag1 {r.shape}: expected (2,) each")
+    out: FloatArray = nz * (1.0 + r) / (1.0 - r)
     return out
 
 
@@ -202,6 +224,7 @@ __all__ = [
     "TWO_SIGMA_MASS",
     "Calibration",
     "CalibrationError",
+    "correlated_noise",
     "coverage",
     "cross_validate",
     "difference_noise",

@@ -41,7 +41,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,6 +51,7 @@ from companion.errors import CompanionError
 from companion.explore.active import ENVIRONMENT, Bounds, candidate_grid
 from companion.gp.calibration import (
     Calibration,
+    correlated_noise,
     cross_validate,
     difference_noise,
     error_statistics,
@@ -62,13 +63,18 @@ from companion.telemetry.flightlog import FlightLog, FlightLogError
 from companion.telemetry.mcap_reader import Recording, read_recording
 
 if TYPE_CHECKING:  # torch is imported only when training runs
-    from companion.gp.svgp import TrainedExactGP, TrainedSVGP, TrainReport
+    from companion.gp.svgp import SVGPConfig, TrainedExactGP, TrainedSVGP, TrainReport
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
 KERNELS: Final = {"se": "rbf", "matern15": "matern15"}
+Uncertainty = Literal["scaled", "correlated"]
+UNCERTAINTIES: Final = ("scaled", "correlated")
+"""How the map's variance is made honest (:func:`fit_map`): a latent variance scale fitted on
+held-out samples, or a noise inflated for the samples' correlation (checked on held-out
+samples)."""
 """CLI kernel names -> the GP code's names (``se`` is the squared exponential, ``rbf``)."""
 SEGMENT_START_TRIM_S: Final = 0.5
 """Dropped after the first OFFBOARD state of a segment [s] (switch transient)."""
@@ -309,16 +315,27 @@ class FittedMap:
     trained: TrainedSVGP
     calibration: Calibration | None = None
     calibration_time_s: float = 0.0
+    uncertainty: Uncertainty = "scaled"
+    residual_lag1: FloatArray | None = None
+    config: SVGPConfig | None = None
 
     def calibration_summary(self) -> dict[str, Any]:
-        """The noise and the held-out calibration as JSON-ready values."""
+        """The noise and the held-out calibration as JSON-ready values (``variance_scale`` is
+        the held-out fit; applied to the map only when ``uncertainty`` is ``scaled``)."""
         c = self.calibration
         if c is None:
             return {"calibrated": False}
+        trained = None if self.config is None else self.config.fixed_noise
         return {
             "calibrated": True,
+            "uncertainty": self.uncertainty,
             "noise": dict(zip(OUTPUTS, c.noise.tolist(), strict=True)),
+            "noise_trained": None if trained is None else dict(zip(OUTPUTS, trained, strict=True)),
+            "residual_lag1": None
+            if self.residual_lag1 is None
+            else dict(zip(OUTPUTS, self.residual_lag1.tolist(), strict=True)),
             "variance_scale": dict(zip(OUTPUTS, c.variance_scale.tolist(), strict=True)),
+            "variance_scale_applied": self.uncertainty == "scaled",
             "heldout_coverage_2sigma_raw": dict(zip(OUTPUTS, c.heldout_raw.tolist(), strict=True)),
             "heldout_coverage_2sigma": dict(zip(OUTPUTS, c.heldout.tolist(), strict=True)),
             "folds": c.folds,
@@ -340,37 +357,56 @@ def fit_map(
     iterations: int | None = None,
     meta: dict[str, Any] | None = None,
     calibrate: bool = True,
+    uncertainty: Uncertainty = "scaled",
 ) -> FittedMap:
     """Train the two-output SVGP (thesis defaults) on ``samples`` and export it.
 
     ``iterations``: the exploration iterations that produced the data (batch size
     ``10 x iterations``); None estimates it from the data size (:mod:`companion.gp.svgp`).
     With ``calibrate`` (:mod:`companion.gp.calibration`) the noise is the first-difference
-    estimate of the samples, fixed, and the latent variance is scaled by the blocked 5-fold
-    cross-validation (five more trainings); without it the noise is learnt, as the thesis.
+    estimate of the samples, fixed, and the blocked 5-fold cross-validation (five more
+    trainings) either scales the latent variance (``uncertainty="scaled"``) or, with the noise
+    inflated for the samples' correlation (``"correlated"``: one more training), only checks
+    it; without it the noise is learnt, as the thesis.
     """
     from companion.gp.export import to_gp_map
     from companion.gp.svgp import SVGPConfig, train_svgp
 
+    if uncertainty not in UNCERTAINTIES:
+        raise TrainModeError(f"uncertainty = {uncertainty!r}: allowed values are {UNCERTAINTIES}")
     if not calibrate:
         cfg = SVGPConfig(kernel=kernel, iterations=iterations)
         trained = train_svgp(samples.xy, samples.d, cfg, seed=seed)
         return FittedMap(to_gp_map(trained, meta), trained.report, trained)
     noise = difference_noise(samples.t, samples.d)
-    cfg = SVGPConfig(
-        kernel=kernel, iterations=iterations, fixed_noise=(float(noise[0]), float(noise[1]))
-    )
+
+    def config(nz: FloatArray) -> SVGPConfig:
+        return SVGPConfig(
+            kernel=kernel, iterations=iterations, fixed_noise=(float(nz[0]), float(nz[1]))
+        )
+
+    cfg = config(noise)
     trained = train_svgp(samples.xy, samples.d, cfg, seed=seed)
+    lag1: FloatArray | None = None
+    if uncertainty == "correlated":
+        mean, _ = to_gp_map(trained).predict(samples.xy)
+        lag1 = error_statistics(samples.t, samples.d - mean)["lag1"]
+        cfg = config(correlated_noise(noise, lag1))
+        trained = train_svgp(samples.xy, samples.d, cfg, seed=seed)
     t0 = time.perf_counter()
-    cal = cross_validate(
+    cal = cross_validate(  # the band of a new measurement has the samples' own noise
         samples.xy,
         samples.d,
         noise,
         lambda xy, d, s: to_gp_map(train_svgp(xy, d, cfg, seed=s)),
         seed=seed,
     )
-    gp = to_gp_map(trained, meta).with_variance_scale(cal.variance_scale)
-    return FittedMap(gp, trained.report, trained, cal, time.perf_counter() - t0)
+    gp = to_gp_map(trained, meta)
+    if uncertainty == "scaled":
+        gp = gp.with_variance_scale(cal.variance_scale)
+    return FittedMap(
+        gp, trained.report, trained, cal, time.perf_counter() - t0, uncertainty, lag1, cfg
+    )
 
 
 def fit_exact(
@@ -438,6 +474,7 @@ class TrainOptions:
     seed: int = 0
     iterations: int | None = None
     command_delay_s: float | None = None
+    uncertainty: Uncertainty = "scaled"
     bounds: Bounds = ENVIRONMENT
     resolution: float = 0.5
 
@@ -446,6 +483,10 @@ class TrainOptions:
             raise TrainModeError(f"kernel = {self.kernel!r}: allowed values are {list(KERNELS)}")
         if not self.data:
             raise TrainModeError("no --data flight logs given")
+        if self.uncertainty not in UNCERTAINTIES:
+            raise TrainModeError(
+                f"uncertainty = {self.uncertainty!r}: allowed values are {list(UNCERTAINTIES)}"
+            )
 
 
 def run_train(opts: TrainOptions) -> dict[str, Any]:
@@ -462,6 +503,7 @@ def run_train(opts: TrainOptions) -> dict[str, Any]:
         seed=opts.seed,
         iterations=opts.iterations,
         meta={"data": [str(p) for p in opts.data], "kernel_cli": opts.kernel},
+        uncertainty=opts.uncertainty,
     )
     gp = fitted.gp
     opts.model.parent.mkdir(parents=True, exist_ok=True)
