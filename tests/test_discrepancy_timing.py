@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from companion.config import load_vehicle
 from companion.telemetry.flightlog import TIME_TOL_S, FlightLog
+from sysid.discrepancy.bank import run_case
 from sysid.discrepancy.clocks import (
     CONSISTENT_TOL_S,
     align_clocks,
@@ -296,6 +297,17 @@ def test_the_clocks_explain_shifts_within_their_half_windows() -> None:
     assert clocks_explain([0.005 + 0.9 * CONSISTENT_TOL_S, 0.0], w)
     assert not clocks_explain([0.0, -0.004 - 1.1 * CONSISTENT_TOL_S], w)
     assert clocks_explain([], [])
+
+
+@pytest.mark.slow
+def test_an_attitude_cause_on_the_clocks_as_given_reruns_with_the_mean_handed_back() -> None:
+    """Logged seed 305: a second-order loop whose extra lag lies inside every log's phase
+    window. The clocks as given absorb that lag and the loop is still named (its shape); the
+    rerun hands the mean shift back, and omega_n comes out within the bank's 20 % (the
+    absorbed lag gave it 24 % high)."""
+    o = run_case("attitude_response", 305, 1.0, source="logged")
+    assert o.status == "right", o
+    assert o.param_ok, o.param_detail
 
 
 def test_the_common_clock_error_is_known_to_the_windows_intersection() -> None:

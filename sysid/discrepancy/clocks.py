@@ -35,7 +35,11 @@ timing change of the vehicle is needed, and each log is moved by its whole shift
 mean back then only hands the analysis a shift the data do not ask for: three lockstep
 emulator flights run their clocks at one phase, their common error is known to a whole window,
 and a second-order loop fitted that handed-back shift on clean flights. Only when some shift
-lies outside its window is the mean handed back. The identification
+lies outside its window is the mean handed back, or when the analysis on the clocks as
+given still names an attitude cause (:func:`.diagnose.diagnose` then runs again): the vehicle's
+attitude timing is then not the file's, and a loop's lag left inside the windows would be
+absorbed by the clocks (logged seed 305: a second-order loop's omega_n came out 24 % high).
+The identification
 (:mod:`.timeline_fit`) estimates the vehicle's delay instead of testing it and always hands
 the mean back (``null_first=False``): absorbed, the file's prior delay would stand whenever it
 is less than a window wrong.

@@ -146,6 +146,9 @@ class Diagnosis:
     """Why the verdict (untested: what is missing; unexplained: what is left and what to try)."""
     timing_offset: float = 0.0
     """The delay change [s] within the timing resolution fitted for the checks (a nuisance)."""
+    clocks_explained: bool = False
+    """Whether the clocks' errors alone were taken to explain every lattice log's shift, so that
+    no common shift was handed to the analysis (:func:`.clocks.align_clocks`)."""
 
     @property
     def top(self) -> Finding | None:
@@ -262,19 +265,24 @@ class _Run:
         tau = 0.5 * (vehicle.attitude.tau_roll + vehicle.attitude.tau_pitch)
         prep = opts.prep if opts.prep.attitude_tau is not None else _with_tau(opts.prep, tau)
         self.prep = prep
-        self.train, rej1 = prepare_all(train, prep, 0)
-        self.validate, rej2 = prepare_all(validate, prep, len(train))
-        self.holdout, rej3 = prepare_all(holdout, prep, len(train) + len(validate))
+        train_tracks, rej1 = prepare_all(train, prep, 0)
+        validate_tracks, rej2 = prepare_all(validate, prep, len(train))
+        holdout_tracks, rej3 = prepare_all(holdout, prep, len(train) + len(validate))
+        self.prepared = (train_tracks, validate_tracks, holdout_tracks)
         self.rejected = rej1 + rej2 + rej3
 
-    def run(self) -> Diagnosis:
+    def run(self, null_first: bool = True) -> Diagnosis:
+        """The analysis, its clocks aligned with the simulation as given tested first
+        (``null_first``) or with the logs' mean shift handed back (:func:`.clocks.align_clocks`)."""
         v = self.vehicle
         P0 = nominal_params(v, self.effects)
+        self.train, self.validate, self.holdout = self.prepared
         T = assess(self.train, self.validate, v.body.radius, v.thrust.U_ref)
         notes = list(T.notes)
         (self.train, self.validate, self.holdout), clock, common = align_clocks(
-            (self.train, self.validate, self.holdout), P0, T.axes
+            (self.train, self.validate, self.holdout), P0, T.axes, null_first=null_first
         )
+        clocks_explained = null_first and bool(clock) and common == 0.0
         for tr in (*self.train, *self.validate, *self.holdout):
             if tr.shift:
                 how = "lag" if tr.shift > 0 else "lead"
@@ -404,6 +412,7 @@ class _Run:
             power=power,
             reason=reason,
             timing_offset=offset,
+            clocks_explained=clocks_explained,
         )
 
     def _power(
@@ -709,5 +718,18 @@ def diagnose(
     options: DiagnoseOptions | None = None,
 ) -> Diagnosis:
     """Run the discrepancy analysis (module docstring). The held-out logs only enter the final
-    fit table."""
-    return _Run(vehicle, emulator, train, validate, holdout, options or DiagnoseOptions()).run()
+    fit table. When the clocks as given explained every log's shift and the analysis still
+    names an attitude cause, the file's attitude timing is rejected by the data and the
+    analysis is run again with the logs' mean shift handed back (:mod:`.clocks`)."""
+    run = _Run(vehicle, emulator, train, validate, holdout, options or DiagnoseOptions())
+    d = run.run()
+    if d.clocks_explained and any(CATALOG[f.effect].group == "attitude" for f in d.findings):
+        first = ", ".join(f.effect for f in d.findings)
+        d = run.run(null_first=False)
+        d.notes.insert(
+            0,
+            f"the clocks as given left an attitude cause ({first}): the vehicle's attitude "
+            "timing is not the file's, so the logs' mean shift was handed back and the "
+            "analysis run again (this report)",
+        )
+    return d

@@ -126,7 +126,7 @@ CALIBRATION_S = 20.0  # [s] the noise-free flight the magnitude is calibrated on
 CALIBRATION_STEPS = 5  # halvings of the magnitude's log range in the calibration
 Payload = Callable[[int, float], tuple[tuple[float, float], ...]]
 """Payload events of flight ``i`` of ``duration`` [s]: (time [s], added mass [kg]) pairs."""
-SOURCE_VERSION = "11"  # the identified vehicle's cache key (11: the period fitted on jittered stamps)
+SOURCE_VERSION = "12"  # the identified vehicle's cache key (12: attitude cause reruns)
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
 """Flights per part of a case, as the bank's."""
 
