@@ -50,7 +50,13 @@ from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
 from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
-from companion.modes.train import KERNELS, UNCERTAINTIES, TrainOptions, run_train
+from companion.modes.train import (
+    DEFAULT_UNCERTAINTY,
+    KERNELS,
+    UNCERTAINTIES,
+    TrainOptions,
+    run_train,
+)
 from companion.telemetry.schemas import finite_or_null
 from sim_autopilot.errors import SimAutopilotError
 from sysid.errors import SysidError
@@ -288,7 +294,7 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--margin", type=float, default=1.0, help="waypoints stay this far inside the field [m]"
     )
-    p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
+    p.add_argument("--kernel", choices=tuple(KERNELS), default="matern15")
     p.add_argument(
         "--combine",
         choices=("max", "sum"),
@@ -317,7 +323,7 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data", type=Path, nargs="+", required=True, metavar="LOG", help="MCAP or CSV logs"
     )
-    p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
+    p.add_argument("--kernel", choices=tuple(KERNELS), default="matern15")
     p.add_argument(
         "--exact", action="store_true", help="also train the full GP on the same data (compare)"
     )
@@ -335,9 +341,9 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--uncertainty",
         choices=UNCERTAINTIES,
-        default="scaled",
-        help="scaled: latent variance scaled on held-out samples (default); correlated: noise "
-        "inflated for the samples' correlation, held-out coverage checked only",
+        default=DEFAULT_UNCERTAINTY,
+        help="correlated: noise inflated for the samples' lag-1 correlation, held-out coverage "
+        "checked only (default); scaled: latent variance scaled on held-out samples",
     )
 
 

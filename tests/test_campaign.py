@@ -8,11 +8,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.cli import main
 from companion.embedded import wind_file
 from companion.flight import mission
+from companion.gp.model import GPMap
 from companion.modes.campaign import (
     PER_LAP_KEYS,
     CampaignError,
@@ -21,7 +23,10 @@ from companion.modes.campaign import (
     lap_session,
     summarise,
 )
+from companion.modes.laps import config_for_map
 from companion.modes.session import Session
+from companion.mpcc.config import MpccConfig
+from companion.mpcc.ocp import gp_params
 from tests.paths import VEHICLE
 
 WIND = wind_file("fan_x")
@@ -35,6 +40,35 @@ def test_lap_seeds_depend_on_the_seed_only() -> None:
     assert a != lap_seeds(8, 50)
     with pytest.raises(CampaignError, match="--seed"):
         lap_seeds(-1, 3)
+
+
+def _map(kernel: str) -> GPMap:
+    n = 4
+    return GPMap.from_arrays(
+        kernel=kernel,
+        Z=np.tile(np.linspace(-3.0, 3.0, 2 * n).reshape(n, 2), (2, 1, 1)),
+        m=np.zeros((2, n)),
+        L_S=np.tile(0.1 * np.eye(n), (2, 1, 1)),
+        lengthscale=np.full((2, 2), 2.0),
+        outputscale=np.array([1.0, 0.5]),
+        noise=np.full(2, 0.01),
+        mean_constant=np.zeros(2),
+        jitter=1e-4,
+    )
+
+
+def test_the_solver_is_built_for_the_maps_kernel() -> None:
+    """A Matern map (the default since its coverage was measured) is flown by a solver built
+    for it; a solver built for the settings' SE kernel refuses it."""
+    base = MpccConfig()
+    assert base.kernel == "rbf"
+    cfg = config_for_map(base, _map("matern15"))
+    assert cfg.kernel == "matern15" and cfg.horizon == base.horizon and cfg.delta == base.delta
+    gp_params(_map("matern15"), cfg.n_inducing, cfg.kernel)
+    with pytest.raises(ValueError, match="built for 'rbf'"):
+        gp_params(_map("matern15"), base.n_inducing, base.kernel)
+    assert config_for_map(base, None) is base
+    assert config_for_map(base, _map("rbf")) is base
 
 
 def _lap(

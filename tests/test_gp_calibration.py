@@ -168,7 +168,7 @@ def test_correlated_uncertainty_inflates_the_noise_and_applies_no_scale() -> Non
         e[i] = 0.7 * e[i - 1] + 0.1 * rng.standard_normal(2)
     d = np.column_stack([np.sin(0.4 * xy[:, 0]), 0.5 * np.cos(0.3 * xy[:, 1])]) + e
     samples = DisturbanceSamples(0.25 * np.arange(n), xy, d)
-    white = fit_map(samples, "matern15", seed=0, iterations=4)
+    white = fit_map(samples, "matern15", seed=0, iterations=4, uncertainty="scaled")
     corr = fit_map(samples, "matern15", seed=0, iterations=4, uncertainty="correlated")
     assert corr.residual_lag1 is not None and np.all(corr.residual_lag1 > 0.3)
     assert corr.config is not None and white.config is not None

@@ -54,8 +54,9 @@ from tqdm import tqdm
 from companion.config import load_vehicle
 from companion.embedded import default_vehicle
 from companion.errors import CompanionError
+from companion.gp.model import GPMap
 from companion.modes.fly import FlyOptions, run_fly
-from companion.modes.laps import CONSTRAINTS
+from companion.modes.laps import CONSTRAINTS, config_for_map
 from companion.modes.session import SessionOptions
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.controller import sqp_options, structure_of
@@ -223,7 +224,10 @@ class LapRunner:
         self.gp = self._write("gp.npz", files.gp) if files.gp is not None else None
         self.constraints = constraints
         self.delta = delta
-        self.config = dataclasses.replace(MpccConfig(), deadline_s=LAP_DEADLINE_S)
+        self.config = config_for_map(
+            dataclasses.replace(MpccConfig(), deadline_s=LAP_DEADLINE_S),
+            GPMap.load(self.gp) if self.gp is not None else None,
+        )
         path = named_path("lemniscate", 1.0)
         ocp = MpccOcp(path, structure_of(self.config))
         build(ocp)

@@ -127,7 +127,7 @@ class ExploreOptions:
     bounds: Bounds = ENVIRONMENT
     margin: float = 1.0
     resolution: float = 0.5
-    kernel: Kernel = "rbf"
+    kernel: Kernel = tr.DEFAULT_KERNEL
     combine: Combine = "max"
     spacing: float = 2.0
     lemniscate_half_width: float = 8.0

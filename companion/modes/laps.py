@@ -234,10 +234,19 @@ def mpcc_config(options: FlyOptions) -> MpccConfig:
     return config
 
 
+def config_for_map(config: MpccConfig, gp: GPMap | None) -> MpccConfig:
+    """``config`` with the solver's GP slot built for the map's kernel (the OCP holds one
+    kernel's functions; the settings' ``kernel`` stands when no map is given)."""
+    if gp is None or gp.kernel == config.kernel:
+        return config
+    log.info("MPCC solver for the map's kernel %s (settings: %s)", gp.kernel, config.kernel)
+    return dataclasses.replace(config, kernel=gp.kernel)
+
+
 def mpcc_lap(options: FlyOptions, path: Path, model: NominalModel) -> Lap:
     """``--controller mpcc``: build the GP-MPCC (and its compiled code) before the flight."""
-    config = mpcc_config(options)
     gp = GPMap.load(options.gp) if options.gp is not None else None
+    config = config_for_map(mpcc_config(options), gp)
     obstacles = [THESIS_OBSTACLE] if options.obstacle else []
     t0 = time.perf_counter()
     ctrl = MpccController(  # compiled here when not in the cache yet: before the flight

@@ -70,12 +70,18 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
 KERNELS: Final = {"se": "rbf", "matern15": "matern15"}
+"""CLI kernel names -> the GP code's names (``se`` is the squared exponential, ``rbf``)."""
 Uncertainty = Literal["scaled", "correlated"]
 UNCERTAINTIES: Final = ("scaled", "correlated")
 """How the map's variance is made honest (:func:`fit_map`): a latent variance scale fitted on
 held-out samples, or a noise inflated for the samples' correlation (checked on held-out
 samples)."""
-"""CLI kernel names -> the GP code's names (``se`` is the squared exponential, ``rbf``)."""
+DEFAULT_KERNEL: Final[Kernel] = "matern15"
+DEFAULT_UNCERTAINTY: Final[Uncertainty] = "correlated"
+"""The map's defaults: Matern 1.5 with the noise inflated for the samples' lag-1 correlation
+put the true field within the 2-sigma band on 93-97 % of the grid, per output, on the x-fan and
+the crossing fans; the thesis' SE kernel with a fitted variance scale left the crossing fans'
+d_vy at 83 % (README, "Correlated samples, measured")."""
 SEGMENT_START_TRIM_S: Final = 0.5
 """Dropped after the first OFFBOARD state of a segment [s] (switch transient)."""
 SEGMENT_END_TRIM_S: Final = 1.0
@@ -351,13 +357,13 @@ def load_training_backend() -> None:
 
 def fit_map(
     samples: DisturbanceSamples,
-    kernel: Kernel = "rbf",
+    kernel: Kernel = DEFAULT_KERNEL,
     *,
     seed: int = 0,
     iterations: int | None = None,
     meta: dict[str, Any] | None = None,
     calibrate: bool = True,
-    uncertainty: Uncertainty = "scaled",
+    uncertainty: Uncertainty = DEFAULT_UNCERTAINTY,
 ) -> FittedMap:
     """Train the two-output SVGP (thesis defaults) on ``samples`` and export it.
 
@@ -410,7 +416,7 @@ def fit_map(
 
 
 def fit_exact(
-    samples: DisturbanceSamples, kernel: Kernel = "rbf", *, seed: int = 0
+    samples: DisturbanceSamples, kernel: Kernel = DEFAULT_KERNEL, *, seed: int = 0
 ) -> TrainedExactGP:
     """The full GP on the same samples (comparison only; it is not exported)."""
     from companion.gp.svgp import ExactGPConfig, train_exact_gp
@@ -437,7 +443,7 @@ def exact_comparison(
     samples: DisturbanceSamples,
     grid: EvalGrid,
     truth: FloatArray | None,
-    kernel: Kernel = "rbf",
+    kernel: Kernel = DEFAULT_KERNEL,
     *,
     seed: int = 0,
 ) -> dict[str, Any]:
@@ -467,14 +473,14 @@ class TrainOptions:
     vehicle: VehicleParams
     data: tuple[Path, ...]
     model: Path
-    kernel: str = "se"
+    kernel: str = "matern15"  # the CLI name of DEFAULT_KERNEL
     exact: bool = False
     truth_wind: Path | None = None
     out: Path | None = None
     seed: int = 0
     iterations: int | None = None
     command_delay_s: float | None = None
-    uncertainty: Uncertainty = "scaled"
+    uncertainty: Uncertainty = DEFAULT_UNCERTAINTY
     bounds: Bounds = ENVIRONMENT
     resolution: float = 0.5
 
