@@ -294,7 +294,7 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--margin", type=float, default=1.0, help="waypoints stay this far inside the field [m]"
     )
-    p.add_argument("--kernel", choices=tuple(KERNELS), default="matern15")
+    p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
     p.add_argument(
         "--combine",
         choices=("max", "sum"),
@@ -323,7 +323,7 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data", type=Path, nargs="+", required=True, metavar="LOG", help="MCAP or CSV logs"
     )
-    p.add_argument("--kernel", choices=tuple(KERNELS), default="matern15")
+    p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
     p.add_argument(
         "--exact", action="store_true", help="also train the full GP on the same data (compare)"
     )
@@ -342,8 +342,8 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
         "--uncertainty",
         choices=UNCERTAINTIES,
         default=DEFAULT_UNCERTAINTY,
-        help="correlated: noise inflated for the samples' lag-1 correlation, held-out coverage "
-        "checked only (default); scaled: latent variance scaled on held-out samples",
+        help="scaled: latent variance scaled on held-out samples (default); correlated: noise "
+        "inflated for the samples' lag-1 correlation, held-out coverage checked only",
     )
 
 

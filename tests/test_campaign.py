@@ -58,8 +58,8 @@ def _map(kernel: str) -> GPMap:
 
 
 def test_the_solver_is_built_for_the_maps_kernel() -> None:
-    """A Matern map (the default since its coverage was measured) is flown by a solver built
-    for it; a solver built for the settings' SE kernel refuses it."""
+    """A Matern map (``companion train --kernel matern15``) is flown by a solver built for it;
+    a solver built for the settings' SE kernel refuses it."""
     base = MpccConfig()
     assert base.kernel == "rbf"
     cfg = config_for_map(base, _map("matern15"))

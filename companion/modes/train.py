@@ -76,12 +76,13 @@ UNCERTAINTIES: Final = ("scaled", "correlated")
 """How the map's variance is made honest (:func:`fit_map`): a latent variance scale fitted on
 held-out samples, or a noise inflated for the samples' correlation (checked on held-out
 samples)."""
-DEFAULT_KERNEL: Final[Kernel] = "matern15"
-DEFAULT_UNCERTAINTY: Final[Uncertainty] = "correlated"
-"""The map's defaults: Matern 1.5 with the noise inflated for the samples' lag-1 correlation
-put the true field within the 2-sigma band on 93-97 % of the grid, per output, on the x-fan and
-the crossing fans; the thesis' SE kernel with a fitted variance scale left the crossing fans'
-d_vy at 83 % (README, "Correlated samples, measured")."""
+DEFAULT_KERNEL: Final[Kernel] = "rbf"
+DEFAULT_UNCERTAINTY: Final[Uncertainty] = "scaled"
+"""The map's defaults: the thesis' SE kernel with the latent variance scaled on held-out samples.
+Matern 1.5 with the correlated noise covers the true field better on an 8-iteration log, but
+as the active learning's map it meets the stopping threshold after 2-3 iterations (crossing
+fans: 73 s of exploration, MSE 0.113, coverage 85 / 93 %; README, "Correlated samples,
+measured"), so it is opt-in."""
 SEGMENT_START_TRIM_S: Final = 0.5
 """Dropped after the first OFFBOARD state of a segment [s] (switch transient)."""
 SEGMENT_END_TRIM_S: Final = 1.0
@@ -473,7 +474,7 @@ class TrainOptions:
     vehicle: VehicleParams
     data: tuple[Path, ...]
     model: Path
-    kernel: str = "matern15"  # the CLI name of DEFAULT_KERNEL
+    kernel: str = "se"  # the CLI name of DEFAULT_KERNEL
     exact: bool = False
     truth_wind: Path | None = None
     out: Path | None = None
