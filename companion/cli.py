@@ -295,6 +295,7 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
         "--margin", type=float, default=1.0, help="waypoints stay this far inside the field [m]"
     )
     p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
+    _uncertainty_option(p)
     p.add_argument(
         "--combine",
         choices=("max", "sum"),
@@ -338,6 +339,10 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
         help="exploration iterations behind the data (batch size 10 x this; default: estimated)",
     )
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="write the pictures here")
+    _uncertainty_option(p)
+
+
+def _uncertainty_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--uncertainty",
         choices=UNCERTAINTIES,
@@ -429,6 +434,7 @@ def _explore(args: argparse.Namespace) -> dict[str, Any]:
             altitude=args.altitude,
             margin=args.margin,
             kernel=KERNELS[args.kernel],  # type: ignore[arg-type]
+            uncertainty=args.uncertainty,
             combine=args.combine,
             spacing=args.spacing,
             laps=args.laps,

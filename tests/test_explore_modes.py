@@ -61,7 +61,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     """``companion explore`` (in process): ideal truth, constant wind, a 6 m x 6 m field,
-    4 initial points and one planned batch of 3 (the threshold never met), seeded."""
+    4 initial points and one planned batch of 3 (the threshold never met), seeded; its maps
+    with the correlated-noise uncertainty."""
     from companion.cli import main
 
     out = tmp_path_factory.mktemp("explore")
@@ -77,6 +78,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, An
         "--radius", "1.0",
         "--threshold", "1e-6",
         "--max-iterations", "2",
+        "--uncertainty", "correlated",
         "--seed", "3",
         "--no-zenoh",
         "--no-progress",
@@ -99,6 +101,8 @@ def test_exploration_writes_the_summary(flight: tuple[Path, dict[str, Any]]) -> 
     assert 5.0 < s["exploration_time_s"] < s["flight_time_s"]
     assert s["training_hover_s"] == 0.0  # lockstep: time stands still while training
     assert s["train_time_s"] > 0.0 and s["predict_time_s"] > 0.0
+    assert s["calibration"]["uncertainty"] == "correlated"
+    assert not s["calibration"]["variance_scale_applied"]
     assert s["max_outside_field_m"] < 0.3
     wps = np.array([p for batch in s["waypoints"] for p in batch])
     assert np.all(np.abs(wps) <= 2.5 + 1e-9)  # inside the field less the margin
@@ -287,6 +291,7 @@ def test_eval_grid_matches_the_truth_raster() -> None:
         ({"speed": 0.0}, "speed"),
         ({"threshold": -1.0}, "threshold"),
         ({"max_iterations": 0}, "max_iterations"),
+        ({"uncertainty": "sometimes"}, "uncertainty"),
     ],
 )
 def test_explore_options_are_checked(change: dict[str, Any], match: str) -> None:

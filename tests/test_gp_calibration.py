@@ -18,6 +18,7 @@ from companion.gp.calibration import (
     fold_labels,
     variance_scale,
 )
+from companion.gp.disturbance import DisturbanceSamples
 from companion.gp.model import GPMap
 from companion.mpcc.sim import constant_wind, synthetic_gp
 
@@ -150,13 +151,10 @@ def test_cross_validation_inflates_an_overconfident_model() -> None:
     assert np.all(cal.heldout_raw < 0.6) and np.allclose(cal.heldout, TWO_SIGMA_MASS, atol=0.01)
 
 
-def test_correlated_uncertainty_inflates_the_noise_and_applies_no_scale() -> None:
+def _ar1_lawnmower() -> DisturbanceSamples:
     """Samples along a lawnmower path (0.25 s, 0.5 m apart) of a smooth field with AR(1) errors
-    (lag-1 0.7): the first fit's residuals show the correlation, the map is trained with the
-    noise inflated by it, its variance scale stays 1 (the held-out fit is reported only), and
-    its latent variance is larger than the white-noise map's."""
+    (lag-1 0.7)."""
     from companion.gp.disturbance import DisturbanceSamples
-    from companion.modes.train import TrainModeError, fit_map
 
     rng = np.random.default_rng(5)
     lanes = [np.column_stack([np.linspace(-5, 5, 21)[:: 1 if k % 2 else -1], np.full(21, y)])
@@ -167,7 +165,17 @@ def test_correlated_uncertainty_inflates_the_noise_and_applies_no_scale() -> Non
     for i in range(1, n):
         e[i] = 0.7 * e[i - 1] + 0.1 * rng.standard_normal(2)
     d = np.column_stack([np.sin(0.4 * xy[:, 0]), 0.5 * np.cos(0.3 * xy[:, 1])]) + e
-    samples = DisturbanceSamples(0.25 * np.arange(n), xy, d)
+    return DisturbanceSamples(0.25 * np.arange(n), xy, d)
+
+
+def test_correlated_uncertainty_inflates_the_noise_and_applies_no_scale() -> None:
+    """AR(1) samples (:func:`_ar1_lawnmower`): the first fit's residuals show the correlation,
+    the map is trained with the noise inflated by it, its variance scale stays 1 (the held-out
+    fit is reported only), and its latent variance is larger than the white-noise map's."""
+    from companion.modes.train import TrainModeError, fit_map
+
+    samples = _ar1_lawnmower()
+    xy = samples.xy
     white = fit_map(samples, "matern15", seed=0, iterations=4, uncertainty="scaled")
     corr = fit_map(samples, "matern15", seed=0, iterations=4, uncertainty="correlated")
     assert corr.residual_lag1 is not None and np.all(corr.residual_lag1 > 0.3)

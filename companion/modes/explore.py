@@ -107,10 +107,12 @@ MIN_LEG_M: Final = 0.05
 class ExploreOptions:
     """What to explore, how, and where to put the results (defaults: module docstring).
 
-    ``kernel`` "rbf" (SE) or "matern15"; ``combine`` how the two outputs' 2 sigma make the
-    uncertainty that is maximised and compared with ``threshold`` ("max": each output's 2 sigma
-    below the threshold; "sum": their sum); ``truth_wind`` the true field for the metrics
-    (default: the bundled emulator's wind; None against ``--connect`` unless given).
+    ``kernel`` "rbf" (SE) or "matern15"; ``uncertainty`` how the maps' variance is made
+    honest (:data:`companion.modes.train.UNCERTAINTIES`); ``combine`` how the two outputs'
+    2 sigma make the uncertainty that is maximised and compared with ``threshold`` ("max":
+    each output's 2 sigma below the threshold; "sum": their sum); ``truth_wind`` the true
+    field for the metrics (default: the bundled emulator's wind; None against ``--connect``
+    unless given).
     ``command_delay_s`` None: the vehicle's identified attitude delay.
     """
 
@@ -128,6 +130,7 @@ class ExploreOptions:
     margin: float = 1.0
     resolution: float = 0.5
     kernel: Kernel = tr.DEFAULT_KERNEL
+    uncertainty: tr.Uncertainty = tr.DEFAULT_UNCERTAINTY
     combine: Combine = "max"
     spacing: float = 2.0
     lemniscate_half_width: float = 8.0
@@ -142,6 +145,10 @@ class ExploreOptions:
         if self.strategy not in STRATEGIES:
             raise ExploreError(
                 f"strategy = {self.strategy!r}: allowed values are {list(STRATEGIES)}"
+            )
+        if self.uncertainty not in tr.UNCERTAINTIES:
+            raise ExploreError(
+                f"uncertainty = {self.uncertainty!r}: allowed values are {list(tr.UNCERTAINTIES)}"
             )
         if self.max_iterations < 1 or self.n_initial < 1 or self.confirm < 1:
             raise ExploreError(
@@ -423,7 +430,10 @@ def explore(opts: ExploreOptions) -> ExploreRun:
                 flog = recording.flight_log().between(t_data, t_now)
                 seg = tr.LogSegment("<in-flight log>", flog, t_data, t_now)
                 s = tr.segment_samples([seg], vehicle, opts.command_delay_s)
-                return tr.fit_map(s, opts.kernel, seed=seed, iterations=iterations), s
+                fitted = tr.fit_map(
+                    s, opts.kernel, seed=seed, iterations=iterations, uncertainty=opts.uncertainty
+                )
+                return fitted, s
 
             f, s = flyer.while_hovering(work)
             mean, var = f.gp.predict(grid.points)
