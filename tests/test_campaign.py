@@ -27,6 +27,7 @@ from companion.modes.laps import config_for_map
 from companion.modes.session import Session
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.ocp import gp_params
+from tests.gp_maps import small_map
 from tests.paths import VEHICLE
 
 WIND = wind_file("fan_x")
@@ -43,18 +44,7 @@ def test_lap_seeds_depend_on_the_seed_only() -> None:
 
 
 def _map(kernel: str) -> GPMap:
-    n = 4
-    return GPMap.from_arrays(
-        kernel=kernel,
-        Z=np.tile(np.linspace(-3.0, 3.0, 2 * n).reshape(n, 2), (2, 1, 1)),
-        m=np.zeros((2, n)),
-        L_S=np.tile(0.1 * np.eye(n), (2, 1, 1)),
-        lengthscale=np.full((2, 2), 2.0),
-        outputscale=np.array([1.0, 0.5]),
-        noise=np.full(2, 0.01),
-        mean_constant=np.zeros(2),
-        jitter=1e-4,
-    )
+    return small_map(kernel, np.linspace(-3.0, 3.0, 8).reshape(4, 2), 0.1)
 
 
 def test_the_solver_is_built_for_the_maps_kernel() -> None:

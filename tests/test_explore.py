@@ -27,7 +27,7 @@ from companion.explore.active import (
     plan_iteration,
     select_points,
 )
-from companion.gp.model import GPMap
+from tests.gp_maps import small_map
 
 
 class FakeMap:
@@ -193,23 +193,11 @@ def test_config_validation() -> None:
 def test_works_with_an_exported_gp_map() -> None:
     """A GPMap whose variational covariance shrinks at its inducing points: the most
     uncertain candidates lie away from them."""
-    rng = np.random.default_rng(0)
-    n = 6
-    Z = np.tile(rng.uniform(-3, 3, (n, 2)), (2, 1, 1))
-    gp = GPMap.from_arrays(
-        kernel="rbf",
-        Z=Z,
-        m=np.zeros((2, n)),
-        L_S=np.tile(0.05 * np.eye(n), (2, 1, 1)),
-        lengthscale=np.full((2, 2), 2.0),
-        outputscale=np.array([1.0, 0.5]),
-        noise=np.full(2, 0.01),
-        mean_constant=np.zeros(2),
-        jitter=1e-4,
-    )
+    points = np.random.default_rng(0).uniform(-3, 3, (6, 2))
+    gp = small_map("rbf", points, 0.05)
     plan = plan_iteration(gp, (0.0, 0.0), ExploreConfig(threshold=0.5))
     assert len(plan.waypoints) == 10
-    dmin = np.min(np.linalg.norm(plan.waypoints[:, None] - Z[0][None], axis=2), axis=1)
+    dmin = np.min(np.linalg.norm(plan.waypoints[:, None] - points[None], axis=2), axis=1)
     assert dmin.min() > 3.0
 
 
