@@ -146,10 +146,7 @@ class ExploreOptions:
             raise ExploreError(
                 f"strategy = {self.strategy!r}: allowed values are {list(STRATEGIES)}"
             )
-        if self.uncertainty not in tr.UNCERTAINTIES:
-            raise ExploreError(
-                f"uncertainty = {self.uncertainty!r}: allowed values are {list(tr.UNCERTAINTIES)}"
-            )
+        tr.check_uncertainty(self.uncertainty, ExploreError)
         if self.max_iterations < 1 or self.n_initial < 1 or self.confirm < 1:
             raise ExploreError(
                 f"max_iterations = {self.max_iterations!r}, n_initial = {self.n_initial!r}, "

@@ -356,6 +356,12 @@ def load_training_backend() -> None:
     import companion.gp.svgp  # noqa: F401
 
 
+def check_uncertainty(value: str, error: type[CompanionError] = TrainModeError) -> None:
+    """Raise ``error`` naming ``value`` unless it is one of :data:`UNCERTAINTIES`."""
+    if value not in UNCERTAINTIES:
+        raise error(f"uncertainty = {value!r}: allowed values are {list(UNCERTAINTIES)}")
+
+
 def fit_map(
     samples: DisturbanceSamples,
     kernel: Kernel = DEFAULT_KERNEL,
@@ -379,8 +385,7 @@ def fit_map(
     from companion.gp.export import to_gp_map
     from companion.gp.svgp import SVGPConfig, train_svgp
 
-    if uncertainty not in UNCERTAINTIES:
-        raise TrainModeError(f"uncertainty = {uncertainty!r}: allowed values are {UNCERTAINTIES}")
+    check_uncertainty(uncertainty)
     if not calibrate:
         cfg = SVGPConfig(kernel=kernel, iterations=iterations)
         trained = train_svgp(samples.xy, samples.d, cfg, seed=seed)
@@ -490,10 +495,7 @@ class TrainOptions:
             raise TrainModeError(f"kernel = {self.kernel!r}: allowed values are {list(KERNELS)}")
         if not self.data:
             raise TrainModeError("no --data flight logs given")
-        if self.uncertainty not in UNCERTAINTIES:
-            raise TrainModeError(
-                f"uncertainty = {self.uncertainty!r}: allowed values are {list(UNCERTAINTIES)}"
-            )
+        check_uncertainty(self.uncertainty)
 
 
 def run_train(opts: TrainOptions) -> dict[str, Any]:
