@@ -4,7 +4,8 @@
 
 Every test that flies PX4 starts one instance on an instance number of its own (the first
 whose UDP ports are free), bounded in time, and stops it by its PID (SIGTERM, then SIGKILL);
-its work directory (parameters, ``px4.log``, ULog files) is removed afterwards. Without the
+its work directory (parameters, ``px4.log``, ULog files) is removed afterwards.
+:func:`truth_stream` collects SIH's own state next to what PX4's estimator reports. Without the
 bundle the tests are skipped with a one-line reason (a user's clone has no ``../shared``).
 
 Real time (speed 1) goes through the bundle's ``run_sih.sh``. ``--speed K`` starts PX4 the way
@@ -23,10 +24,14 @@ import signal
 import socket
 import subprocess
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNDLE = ROOT.parent / "shared" / "px4_sih"
@@ -34,6 +39,7 @@ RUN_SCRIPT = BUNDLE / "run_sih.sh"
 SKIP_REASON = f"PX4 SIH bundle not found at {BUNDLE} (a user's clone has no ../shared)"
 OFFBOARD_REMOTE_PORT = 14540  # PX4 instance N sends its onboard link to 14540 + N
 PORT_BASES = (14540, 14580, 18570, 19450, 19410)  # every UDP port an instance N uses, + N
+TRUTH_PORT_BASE = 19410  # SIH sends its truth (HIL_STATE_QUATERNION) to 19410 + N
 BOOT_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 10.0
 AIRFRAME_QUADX = "10040"
@@ -104,6 +110,61 @@ class Px4Instance:
             if not self.alive():
                 break
         shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+@dataclass
+class TruthStream:
+    """SIH's own state (HIL_STATE_QUATERNION on UDP ``19410 + N``), collected in a thread.
+
+    ``rows`` (M, 5): wall time of arrival [s, ``time.monotonic``], height above the first
+    sample [m], NED velocity [m/s]. SIH leaves ``time_usec`` at 0, hence the arrival time.
+    """
+
+    instance: int
+    rows: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+
+    def heights(self) -> np.ndarray:
+        """Heights [m] above where the stream started (on the ground before take-off)."""
+        return np.array([r[1] for r in self.rows])
+
+    def touchdowns(self, airborne_m: float = 0.3, ground_m: float = 0.05) -> int:
+        """How often the vehicle came down to the ground (within ``ground_m`` of it) after
+        having been ``airborne_m`` above it: 1 for a flight that lands once at its end."""
+        count, up = 0, False
+        for h in self.heights():
+            if h > airborne_m:
+                up = True
+            elif up and h < ground_m:
+                count, up = count + 1, False
+        return count
+
+
+@contextlib.contextmanager
+def truth_stream(px4: Px4Instance) -> Iterator[TruthStream]:
+    """``with truth_stream(px4) as truth:`` SIH's truth of this instance while it runs."""
+    stream = TruthStream(px4.instance)
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{TRUTH_PORT_BASE + px4.instance}")
+    stop = threading.Event()
+
+    def collect() -> None:
+        alt0 = None
+        while not stop.is_set():
+            msg = conn.recv_match(type="HIL_STATE_QUATERNION", blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            alt = msg.alt * 1e-3  # [mm AMSL]
+            alt0 = alt if alt0 is None else alt0
+            v = (msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2)  # [cm/s] NED
+            stream.rows.append((time.monotonic(), alt - alt0, *v))
+
+    thread = threading.Thread(target=collect, name="sih-truth", daemon=True)
+    thread.start()
+    try:
+        yield stream
+    finally:
+        stop.set()
+        thread.join(5.0)
+        conn.close()
 
 
 def _parse_keys(text: str) -> dict[str, str]:

@@ -25,6 +25,16 @@ from companion.link.mavlink_link import MavlinkLink
 log = logging.getLogger(__name__)
 
 SIH_LOW_BATTERY_PCT = 10.0  # SIM_BAT_MIN_PCT in a campaign: below PX4's BAT_LOW_THR (15 %)
+THESIS_PATH_ALTITUDE_M = 1.0
+SIH_PATH_ALTITUDE_M = 2.5
+"""Height [m] of the paths flown on PX4 SIH: its EKF2 height wanders from SIH's truth by up to
+about 1 m in flight (``python -m tests.px4_truth_bench``), and at the thesis' 1 m the vehicle
+touched the ground mid-flight."""
+
+
+def path_altitude(kind: str) -> float:
+    """Height [m] above the arming point to fly the paths at on a testbed of ``kind``."""
+    return SIH_PATH_ALTITUDE_M if kind == "px4_sih" else THESIS_PATH_ALTITUDE_M
 
 
 class TestbedError(CompanionError, RuntimeError):

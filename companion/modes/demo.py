@@ -46,7 +46,7 @@ import numpy as np
 from companion.config import load_vehicle
 from companion.embedded import default_emulator, default_vehicle, wind_file
 from companion.errors import CompanionError
-from companion.flight.testbed import detect
+from companion.flight.testbed import detect, path_altitude
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.thrust import thrust_command
 from companion.modes.explore import ExploreOptions, run_explore
@@ -290,6 +290,7 @@ def stage_mpcc(
                 session=_session(opts, vehicle, folder / f"{name}.mcap", wind),
                 controller="mpcc",
                 path="lemniscate",
+                altitude=path_altitude(target.kind),
                 gp=gp_file,
                 progress=opts.progress,
             )

@@ -1,0 +1,103 @@
+"""Benchmark: what PX4's estimator reports against SIH's truth, in the MPCC lap.
+
+    python -m tests.px4_truth_bench [--altitudes 1 2.5] [--laps 3]
+
+For each altitude and lap it boots one PX4 (``tests/px4_sih.py``), collects SIH's truth
+(HIL_STATE_QUATERNION) while the companion flies the MPCC lemniscate with the vehicle
+identified on SIH, and prints per lap: how often the truth touched the ground (1 is the
+landing at the end), the EKF height minus the true height while airborne (percentiles 5, 50,
+95 and the largest magnitude [m]), the lap time and the clearance the companion measured on
+the estimate. The truth carries no time stamp (SIH leaves ``time_usec`` at 0): it is placed
+on the log's clock by the shift that best matches the two height series. This prints what it
+measured; nothing is asserted (the test of the rule is in ``tests/test_px4_sih.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.config import load_vehicle
+from companion.modes.fly import FlyOptions, run_fly
+from companion.modes.session import SessionOptions
+from companion.telemetry.mcap_reader import read_recording
+from tests import px4_sih
+from tests.paths import ROOT
+
+IDENTIFIED = ROOT / "config" / "vehicle" / "px4_sih_identified.toml"
+AIRBORNE_M = 0.3
+GRID_S = 0.04
+
+
+def height_error(truth: px4_sih.TruthStream, t_log: np.ndarray, z_log: np.ndarray) -> np.ndarray:
+    """EKF height minus true height [m] at the log's samples while the estimate is airborne.
+
+    ``t_log`` [s, autopilot clock] and ``z_log`` [m, above the arming point] from the log; the
+    truth's arrival times are shifted onto ``t_log`` by the least-squares match of heights.
+    """
+    rows = np.array(truth.rows)
+    t_true, h_true = rows[:, 0], rows[:, 1]
+    grid = np.arange(t_log[0], t_log[-1], GRID_S)
+    z = np.interp(grid, t_log, z_log)
+    shifts = np.arange(t_true[0] - grid[0], t_true[-1] - grid[-1], GRID_S)
+    if shifts.size == 0:
+        raise ValueError("the truth stream does not cover the flight log")
+    cost = [np.mean((np.interp(grid + s, t_true, h_true) - z) ** 2) for s in shifts]
+    best = shifts[int(np.argmin(cost))]
+    h = np.interp(t_log + best, t_true, h_true)
+    air = z_log > AIRBORNE_M
+    out: np.ndarray = (z_log - h)[air]
+    return out
+
+
+def fly_lap(altitude: float, record: Path) -> tuple[px4_sih.TruthStream, dict[str, Any]]:
+    """One MPCC lap at ``altitude`` [m] on a fresh PX4 with SIH's truth collected, recorded
+    to ``record``."""
+    with px4_sih.running(px4_sih.free_instance(1)) as px4, px4_sih.truth_stream(px4) as truth:
+        session = SessionOptions(
+            vehicle=load_vehicle(IDENTIFIED), connect=px4.url, record=record, zenoh=False
+        )
+        options = FlyOptions(
+            session=session,
+            controller="mpcc",
+            path="lemniscate",
+            altitude=altitude,
+            progress=False,
+        )
+        result = run_fly(options)
+    return truth, result
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m tests.px4_truth_bench", description=__doc__)
+    parser.add_argument("--altitudes", type=float, nargs="+", default=[1.0, 2.5])
+    parser.add_argument("--laps", type=int, default=3)
+    args = parser.parse_args()
+    print(
+        "| altitude [m] | lap | touchdowns | EKF - true height p5 / p50 / p95, max abs [m] "
+        "| lap time [s] | min clearance on the estimate [m] | entries |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for altitude in args.altitudes:
+            for lap in range(args.laps):
+                record = Path(tmp) / f"lap-{altitude:g}m-{lap}.mcap"
+                truth, r = fly_lap(altitude, record)
+                log = read_recording(record).flight_log()
+                err = height_error(truth, log.t, log.column("z"))
+                p5, p50, p95 = np.percentile(err, [5, 50, 95])
+                print(
+                    f"| {altitude:g} | {lap} | {truth.touchdowns()} | {p5:+.2f} / {p50:+.2f} / "
+                    f"{p95:+.2f}, {np.max(np.abs(err)):.2f} | {r['lap_time_s']:.1f} | "
+                    f"{r['min_clearance_m']:+.3f} | {r['collisions']} |",
+                    flush=True,
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
