@@ -29,9 +29,14 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pymavlink import mavutil
+
+from companion.flight.testbed import SIH_PATH_ALTITUDE_M
+from companion.modes.fly import FlyOptions, run_fly
+from companion.modes.session import SessionOptions
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNDLE = ROOT.parent / "shared" / "px4_sih"
@@ -165,6 +170,23 @@ def truth_stream(px4: Px4Instance) -> Iterator[TruthStream]:
         stop.set()
         thread.join(5.0)
         conn.close()
+
+
+def fly_path(
+    px4: Px4Instance,
+    session: SessionOptions,
+    controller: str,
+    path: str,
+    altitude: float = SIH_PATH_ALTITUDE_M,
+) -> tuple[TruthStream, dict[str, Any]]:
+    """Fly ``path`` with ``controller`` at ``altitude`` [m] on ``px4`` with SIH's truth
+    collected; returns the truth and the flight's results (``run_fly``)."""
+    options = FlyOptions(
+        session=session, controller=controller, path=path, altitude=altitude, progress=False
+    )
+    with truth_stream(px4) as truth:
+        result = run_fly(options)
+    return truth, result
 
 
 def _parse_keys(text: str) -> dict[str, str]:

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 
 from companion.config import load_vehicle
-from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.session import SessionOptions
 from companion.telemetry.mcap_reader import read_recording
 from tests import px4_sih
@@ -57,19 +56,11 @@ def height_error(truth: px4_sih.TruthStream, t_log: np.ndarray, z_log: np.ndarra
 def fly_lap(altitude: float, record: Path) -> tuple[px4_sih.TruthStream, dict[str, Any]]:
     """One MPCC lap at ``altitude`` [m] on a fresh PX4 with SIH's truth collected, recorded
     to ``record``."""
-    with px4_sih.running(px4_sih.free_instance(1)) as px4, px4_sih.truth_stream(px4) as truth:
+    with px4_sih.running(px4_sih.free_instance(1)) as px4:
         session = SessionOptions(
             vehicle=load_vehicle(IDENTIFIED), connect=px4.url, record=record, zenoh=False
         )
-        options = FlyOptions(
-            session=session,
-            controller="mpcc",
-            path="lemniscate",
-            altitude=altitude,
-            progress=False,
-        )
-        result = run_fly(options)
-    return truth, result
+        return px4_sih.fly_path(px4, session, "mpcc", "lemniscate", altitude)
 
 
 def main() -> int:

@@ -27,7 +27,6 @@ import pytest
 from companion.config import load_vehicle
 from companion.flight.testbed import SIH_PATH_ALTITUDE_M
 from companion.link.mavlink_link import MavlinkLink
-from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.session import Session, SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
 from companion.telemetry.mcap_reader import read_recording
@@ -88,21 +87,14 @@ def test_connects_to_a_non_zero_instance(px4: px4_sih.Px4Instance) -> None:
 @pytest.mark.timeout(TEST_TIMEOUT_S)
 def test_takeoff_offboard_pid_square_land_disarm(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
     record = tmp_path / "square.mcap"
-    options = FlyOptions(
-        session=_session(px4, record),
-        controller="pid",
-        path="square",
-        altitude=SIH_PATH_ALTITUDE_M,
-        progress=False,
-    )
-    with px4_sih.truth_stream(px4) as truth:
-        result = run_fly(options)
+    truth, result = px4_sih.fly_path(px4, _session(px4, record), "pid", "square")
     events = _events(record)
     assert "armed; heights from the arming position" in events
     assert "AMSL" in events  # takeoff went out as an altitude above mean sea level
     assert result["contour_rmse_m"] < 0.6
     z = read_recording(record).flight_log().column("z")
-    assert np.median(np.abs(z[z > 0.5] - SIH_PATH_ALTITUDE_M)) < 0.2  # above the arming point
+    flown = z[z > 0.8 * SIH_PATH_ALTITUDE_M]  # the path, not the climb and the descent
+    assert np.median(np.abs(flown - SIH_PATH_ALTITUDE_M)) < 0.2  # above the arming point
     assert truth.touchdowns() == 1  # on the ground only at the end
     assert result["lockstep"] is False and result["loop_speedup"] == pytest.approx(1.0, abs=0.2)
 
@@ -128,15 +120,7 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     SIH's truth shows it on the ground only at the end."""
     record = tmp_path / "mpcc.mcap"
     session = dataclasses.replace(_session(px4, record), vehicle=load_vehicle(IDENTIFIED))
-    options = FlyOptions(
-        session=session,
-        controller="mpcc",
-        path="lemniscate",
-        altitude=SIH_PATH_ALTITUDE_M,
-        progress=False,
-    )
-    with px4_sih.truth_stream(px4) as truth:
-        result = run_fly(options)
+    truth, result = px4_sih.fly_path(px4, session, "mpcc", "lemniscate")
     assert truth.touchdowns() == 1 and truth.heights().max() > 1.5
     assert result["solver_failures"] == 0
     assert result["lap_time_s"] < 40.0  # the whole lap was flown by progress
