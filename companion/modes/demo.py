@@ -219,7 +219,12 @@ def stage_wind_map(out: Path, opts: DemoOptions, vehicle: Path, target: Target) 
     )
     if px4:
         explore = dataclasses.replace(
-            explore, bounds=PX4_FIELD, max_iterations=3, n_initial=6, n_points=6
+            explore,
+            bounds=PX4_FIELD,
+            max_iterations=3,
+            n_initial=6,
+            n_points=6,
+            altitude=path_altitude(target.kind),
         )
     summary = run_explore(explore)
     keys = (
