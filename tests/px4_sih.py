@@ -119,18 +119,17 @@ class Px4Instance:
 
 @dataclass
 class TruthStream:
-    """SIH's own state (HIL_STATE_QUATERNION on UDP ``19410 + N``), collected in a thread.
+    """SIH's own height (HIL_STATE_QUATERNION on UDP ``19410 + N``), collected in a thread.
 
-    ``rows`` (M, 5): wall time of arrival [s, ``time.monotonic``], height above the first
-    sample [m], NED velocity [m/s]. SIH leaves ``time_usec`` at 0, hence the arrival time.
+    ``rows``: (wall time of arrival [s, ``time.monotonic``], height above the first sample
+    [m]). SIH leaves ``time_usec`` at 0, hence the arrival time.
     """
 
-    instance: int
-    rows: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    rows: list[tuple[float, float]] = field(default_factory=list)
 
     def heights(self) -> np.ndarray:
         """Heights [m] above where the stream started (on the ground before take-off)."""
-        return np.array([r[1] for r in self.rows])
+        return np.array([h for _, h in self.rows])
 
     def touchdowns(self, airborne_m: float = 0.3, ground_m: float = 0.05) -> int:
         """How often the vehicle came down to the ground (within ``ground_m`` of it) after
@@ -147,7 +146,7 @@ class TruthStream:
 @contextlib.contextmanager
 def truth_stream(px4: Px4Instance) -> Iterator[TruthStream]:
     """``with truth_stream(px4) as truth:`` SIH's truth of this instance while it runs."""
-    stream = TruthStream(px4.instance)
+    stream = TruthStream()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{TRUTH_PORT_BASE + px4.instance}")
     stop = threading.Event()
 
@@ -159,8 +158,7 @@ def truth_stream(px4: Px4Instance) -> Iterator[TruthStream]:
                 continue
             alt = msg.alt * 1e-3  # [mm AMSL]
             alt0 = alt if alt0 is None else alt0
-            v = (msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2)  # [cm/s] NED
-            stream.rows.append((time.monotonic(), alt - alt0, *v))
+            stream.rows.append((time.monotonic(), alt - alt0))
 
     thread = threading.Thread(target=collect, name="sih-truth", daemon=True)
     thread.start()

@@ -9,7 +9,7 @@ from tests.px4_sih import TruthStream
 
 
 def _stream(heights: list[float]) -> TruthStream:
-    return TruthStream(1, [(0.02 * k, h, 0.0, 0.0, 0.0) for k, h in enumerate(heights)])
+    return TruthStream([(0.02 * k, h) for k, h in enumerate(heights)])
 
 
 @pytest.mark.parametrize(
