@@ -109,6 +109,7 @@ class PayloadHold:
 SEED_S = 2.0  # how long the autopilot's own hover thrust is averaged after takeoff [s]
 SEED_MIN_CORRECTION = 0.01  # a smaller hover-thrust error is left alone [-]
 ALTITUDE_BAND_M = 1.5  # a routine leaving its altitude by more than this lands [m]
+BANK_TAKEOFF_M = 1.2  # [m] where a bank flight starts its program
 THRUST_WAVE_ABOVE_M = 8.0  # the thrust block wave climbs up to ~5 m above its start [m]
 
 
@@ -392,7 +393,7 @@ def fly_bank_flight(
     vehicle: VehicleParams,
     spec: FlightSpec,
     rng: np.random.Generator,
-    altitude_m: float = 1.2,
+    altitude_m: float = BANK_TAKEOFF_M,
 ) -> RoutineResult:
     """Take off to ``altitude_m`` [m], hold, fly the bank's program ``spec`` for its settle and
     duration [s] (random draws from ``rng``), land. The vehicle must stay within ``spec.box``

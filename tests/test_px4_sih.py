@@ -27,12 +27,12 @@ import pytest
 from companion.config import load_vehicle
 from companion.flight.testbed import SIH_PATH_ALTITUDE_M
 from companion.link.mavlink_link import MavlinkLink
+from companion.modes.px4_bank import SIH_LIFT_M, sih_flight_spec
 from companion.modes.session import Session, SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
 from companion.telemetry.mcap_reader import read_recording
 from sysid.discrepancy.cli import load_inputs
-from sysid.discrepancy.synth import FlightSpec
-from sysid.routines import fly_bank_flight
+from sysid.routines import BANK_TAKEOFF_M, fly_bank_flight
 from tests import px4_sih
 from tests.paths import ROOT
 
@@ -220,13 +220,17 @@ def test_px4_failsafe_takes_over_when_the_companion_is_killed(
 @pytest.mark.timeout(TEST_TIMEOUT_S)
 def test_the_bank_flight_program_flies_on_px4(px4: px4_sih.Px4Instance, tmp_path: Path) -> None:
     """The discrepancy bank's flights (random waypoints, additive attitude and thrust steps)
-    flown on PX4 through the companion: its OFFBOARD span reads back as a diagnose input with
-    the excitation in it, and the vehicle stays in its box."""
+    flown on PX4 through the companion, lifted as ``companion px4-bank`` flies them: its
+    OFFBOARD span reads back as a diagnose input with the excitation in it, the vehicle stays
+    in its box, and SIH's truth touches the ground only when it lands."""
     record = tmp_path / "bank.mcap"
     vehicle = load_vehicle(IDENTIFIED)
-    spec = FlightSpec(duration=15.0, low_z=(0.5, 0.6), control_period=0.05)
-    with Session(dataclasses.replace(_session(px4, record), vehicle=vehicle)) as s:
-        result = fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng(3))
+    spec = sih_flight_spec(15.0)
+    session = dataclasses.replace(_session(px4, record), vehicle=vehicle)
+    with px4_sih.truth_stream(px4) as truth, Session(session) as s:
+        rng = np.random.default_rng(3)
+        result = fly_bank_flight(s.loop, vehicle, spec, rng, BANK_TAKEOFF_M + SIH_LIFT_M)
+    assert truth.touchdowns() == 1  # the landing: the program stays clear of the ground
     assert result.t_end - result.t_start > spec.duration
     (inp,) = load_inputs([str(record)], None, 0.02)
     assert inp.window is not None  # the OFFBOARD span: the settle, then the program

@@ -66,7 +66,7 @@ from sysid.discrepancy.data import LogInput, PrepOptions
 from sysid.discrepancy.diagnose import DiagnoseOptions, diagnose
 from sysid.discrepancy.refit import emulator_of, refit_on_clean
 from sysid.discrepancy.synth import FlightSpec
-from sysid.routines import RoutineError, fly_bank_flight
+from sysid.routines import BANK_TAKEOFF_M, RoutineError, fly_bank_flight
 from windnav_config import config_path
 
 PARTS = {"train": 3, "validate": 2, "holdout": 1}
@@ -77,6 +77,11 @@ ID_SETS = 3
 """Sets of a case's training and validation flights the simulation is identified on (more
 than a case holds: :mod:`sysid.discrepancy.refit`)."""
 CONTROL_PERIOD = 0.05  # [s] the companion's loop (20 Hz)
+SIH_LIFT_M = 1.5
+"""How much higher than the bank's program the flights on SIH go [m]: PX4's EKF2 height is off
+SIH's truth by up to about 1 m in flight (README, "Flying PX4 SITL"), so a program that goes
+down to 0.5 m touches the ground while the log says it hovers. SIH has no ground effect for
+the low hover to show, so nothing is lost by lifting it."""
 FLIGHT_ATTEMPTS = 2
 log = logging.getLogger(__name__)
 
@@ -111,6 +116,20 @@ CHANGES: dict[str, Change] = {
 """The causes PX4 SIH can hide (module docstring)."""
 SIH_PARAMS = tuple(sorted({p for c in CHANGES.values() for p in c.params}))
 DEFAULT_CASES = ("clean", "clean", "mass", "linear_drag", "thrust_scale", "thrust_lag")
+
+
+def sih_flight_spec(duration_s: float) -> FlightSpec:
+    """The bank's program for SIH: every height :data:`SIH_LIFT_M` above the program the
+    bank flies on the emulator with a 0.5-0.6 m low hover (z 2.3-3.9 m, the low hover at
+    2.0-2.1 m), ``duration_s`` [s], commands on the companion's 20 Hz loop."""
+    base = FlightSpec()
+    return FlightSpec(
+        duration=duration_s,
+        z_range=(base.z_range[0] + SIH_LIFT_M, base.z_range[1] + SIH_LIFT_M),
+        approach_z=base.approach_z + SIH_LIFT_M,
+        low_z=(0.5 + SIH_LIFT_M, 0.6 + SIH_LIFT_M),
+        control_period=CONTROL_PERIOD,
+    )
 
 
 class Px4BankError(CompanionError, RuntimeError):
@@ -185,9 +204,7 @@ class Bank:
         """The flights of one case's ``parts`` with the SIH parameters ``sih`` (defaults
         otherwise)."""
         folder.mkdir(parents=True, exist_ok=True)
-        spec = FlightSpec(
-            duration=self.opts.duration_s, low_z=(0.5, 0.6), control_period=CONTROL_PERIOD
-        )
+        spec = sih_flight_spec(self.opts.duration_s)
         logs: dict[str, list[LogInput]] = {}
         k = 0
         for part, n in PARTS.items():
@@ -219,7 +236,8 @@ class Bank:
                 with self._session(vehicle, path, meta) as s:
                     _set(s.link, {**self.defaults, **sih})
                     try:
-                        fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng(seed))
+                        rng = np.random.default_rng(seed)
+                        fly_bank_flight(s.loop, vehicle, spec, rng, BANK_TAKEOFF_M + SIH_LIFT_M)
                     except (FlightError, RoutineError):
                         last = s.loop.last_state
                         if last is not None and last.armed and not s.loop.halted:

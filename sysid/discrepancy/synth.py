@@ -45,7 +45,8 @@ PHYSICS_DT = 0.0025  # [s] the emulator step the flights use (its delay is a who
 class FlightSpec:
     """What to fly. Times [s], distances [m], speeds [m/s], angles [rad], thrust [m/s^2].
 
-    ``payload_events``: (time [s], added mass [kg]) set during the flight;
+    ``approach_z`` [m]: the height above the low hover's spot before the final descent to
+    ``low_z``; ``payload_events``: (time [s], added mass [kg]) set during the flight;
     ``control_period`` [s] and ``control_phase`` [s]: the controller's clock (its commands
     change there; the log holds them on its 50 Hz grid), a whole number of physics steps.
     """
@@ -56,6 +57,7 @@ class FlightSpec:
     z_range: tuple[float, float] = (0.8, 2.4)
     speed_range: tuple[float, float] = (0.5, 4.0)
     low_z: tuple[float, float] = (0.15, 0.25)
+    approach_z: float = 0.8
     low_hold: float = 3.0
     attitude_step: float = math.radians(10.0)
     thrust_step: float = 2.5
@@ -110,7 +112,7 @@ class _Reference:
         cx, cy = spec.center
         while t < spec.duration + spec.settle + 5.0:
             if i == low_leg:  # above the ground spot first
-                q = np.array([p[0], p[1], 0.8])
+                q = np.array([p[0], p[1], spec.approach_z])
             elif i == low_leg + 1:
                 q = np.array([p[0], p[1], rng.uniform(*spec.low_z)])
             elif i == low_leg + 2:
