@@ -41,8 +41,11 @@ from sysid.discrepancy.catalog import (
     file_updates,
 )
 from sysid.discrepancy.data import LogInput, prepare
+from sysid.discrepancy.diagnose import Diagnosis, Finding
+from sysid.discrepancy.extend import vehicle_params_of, write_extended
 from sysid.discrepancy.fitting import Evaluator
 from sysid.discrepancy.model import make_context, nominal_params
+from sysid.discrepancy.refit import emulator_of
 from sysid.discrepancy.selection import Problem, Selector
 from sysid.discrepancy.synth import FlightSpec, fly, truth_from_vehicle
 
@@ -212,3 +215,54 @@ def test_the_writers_give_the_file_updates_of_the_found_causes() -> None:
         for k, old, new in (("body.mass", m0, round(m0 + 0.3, 9)), ("thrust.a_T", P0["a_T"], a1))
     }
     assert rows(set()) == set()  # kD moved in P1, but linear_drag was not found
+
+
+def test_a_stand_in_changes_the_vehicle_file_only_and_never_a_found_cause_s_key() -> None:
+    """A structural finding's rival standing in for it (quadratic drag flown as the linear
+    fit) changes the vehicle file, not the emulator file (that holds the quadratic drag), and
+    gives way to a cause found for the same key."""
+    ctx = make_context(VEHICLE, None, [])
+    P0 = nominal_params(VEHICLE)
+    P1 = {**P0, "quad_c": 0.7, "kD": 0.5}
+    stand_in = {"quadratic_drag": {"body.drag_kD": 0.9}}
+    kD0 = VEHICLE.body.drag_kD
+    rows = file_updates({"quadratic_drag"}, P0, P1, ctx, stand_in)
+    assert {(u["file"], u["key"], u["effect"], u["old"], u["new"]) for u in rows} == {
+        ("vehicle", "body.drag_kD", "quadratic_drag (stand-in)", kD0, 0.9),
+        ("emulator", "effects.quadratic_drag.coefficient", "quadratic_drag", 0.0, 0.7),
+    }
+    both = file_updates({"quadratic_drag", "linear_drag"}, P0, P1, ctx, stand_in)
+    drag = {(u["file"], u["effect"], u["new"]) for u in both if u["key"] == "body.drag_kD"}
+    assert drag == {("vehicle", "linear_drag", 0.5), ("emulator", "linear_drag", 0.5)}
+
+
+def test_the_vehicle_file_flies_the_stand_in_and_the_emulator_file_the_finding(
+    tmp_path: Path,
+) -> None:
+    """A quadratic drag that ties with a linear drag: the updated vehicle file (the companion's
+    model, linear drag only) takes the linear fit and says so; the extended emulator file
+    holds the quadratic drag with the drag of the simulation as given (no drag counted twice)."""
+    ctx = make_context(VEHICLE, None, [])
+    P0 = nominal_params(VEHICLE)
+    finding = Finding(
+        "quadratic_drag", None, {"coefficient": 0.7}, {"coefficient": (0.6, 0.8)},
+        {"coefficient": 0.0}, 50.0, 60.0, "acc_x+acc_y+acc_z", {}, ("linear_drag",),
+        {"body.drag_kD": 0.9},
+    )  # fmt: skip
+    stand_in = {"quadratic_drag": finding.vehicle_stand_in}
+    P1 = {**P0, "quad_c": 0.7}
+    d = Diagnosis(
+        "ambiguous", [finding], [("linear_drag", "quadratic_drag")], [], [],
+        file_updates({"quadratic_drag"}, P0, P1, ctx, stand_in), {}, {}, {}, P0, P1, ctx, {},
+        None, [], VEHICLE, None,
+    )  # fmt: skip
+    paths = write_extended(d, tmp_path, "test", None)
+    text = paths["vehicle"].read_text()
+    assert "drag_kD = 0.9  # changed by the discrepancy analysis" in text
+    assert "linear_drag's fit on the same data, standing in for quadratic_drag" in text
+    assert load_vehicle(paths["vehicle"]).body.drag_kD == 0.9
+    emulator = emulator_of(paths["emulator"].read_text())
+    assert emulator.body.drag_kD == VEHICLE.body.drag_kD
+    assert emulator.effects.quadratic_drag.enabled
+    assert emulator.effects.quadratic_drag.coefficient == pytest.approx(0.7)
+    assert vehicle_params_of(d).body.drag_kD == VEHICLE.body.drag_kD

@@ -131,14 +131,20 @@ def _changed(old: float, new: float) -> bool:
 
 
 def file_updates(
-    found: Collection[str], P0: Mapping[str, float], P1: Mapping[str, float], ctx: Context
+    found: Collection[str],
+    P0: Mapping[str, float],
+    P1: Mapping[str, float],
+    ctx: Context,
+    stand_ins: Mapping[str, Mapping[str, float]] | None = None,
 ) -> list[dict[str, Any]]:
     """What findings change in the vehicle file and the emulator file (report.json's
     ``parameter_updates``), from the entries' writers: the ``vehicle_file`` values of the found
     causes (in both files; ``a_T`` rescaled by the mass ratio, as :func:`.extend.base_values`)
     and the fields of their ``emulator_table``, ``old`` under ``P0`` (the simulation as given;
     ``emulator_off`` where its table cannot be made) and ``new`` under ``P1``, where they
-    differ. Each update names the ``effect`` that set it."""
+    differ. Each update names the ``effect`` that set it. ``stand_ins``: per structural finding,
+    the vehicle-file values of its rival standing in for it (the vehicle file only; its keys
+    no found cause sets; the effect reads ``"quadratic_drag (stand-in)"``)."""
     m_b = ctx.m_body
     out: list[dict[str, Any]] = []
 
@@ -156,11 +162,19 @@ def file_updates(
             vals = c.vehicle_file(P1, m_b)
             new_v.update(vals)
             owner.update(dict.fromkeys(vals, name))
-    new_v["thrust.a_T"] = new_v["thrust.a_T"] * new_v["body.mass"] / m_b
-    for key, effect in owner.items():
-        if _changed(old_v[key], new_v[key]):
-            add("vehicle", key, old_v[key], new_v[key], effect)
-            add("emulator", key, old_v[key], new_v[key], effect)
+    vehicle_v, vehicle_owner = dict(new_v), dict(owner)
+    for name, stand_in in (stand_ins or {}).items():
+        free = {k: x for k, x in stand_in.items() if k not in owner}
+        vehicle_v.update(free)
+        vehicle_owner.update(dict.fromkeys(free, f"{name} (stand-in)"))
+    for file, values, owners in (
+        ("vehicle", vehicle_v, vehicle_owner),
+        ("emulator", new_v, owner),
+    ):
+        values["thrust.a_T"] = values["thrust.a_T"] * values["body.mass"] / m_b
+        for key, effect in owners.items():
+            if _changed(old_v[key], values[key]):
+                add(file, key, old_v[key], values[key], effect)
     for name, c in CATALOG.items():
         if c.emulator_table is None or name not in found:
             continue

@@ -39,6 +39,7 @@ from sysid.discrepancy.fitting import (
     ATT_CHANNELS,
     POS_CHANNELS,
     Evaluator,
+    FitResult,
 )
 from sysid.discrepancy.floor import noise_floor, timing_floor
 from sysid.discrepancy.model import (
@@ -113,6 +114,10 @@ class Finding:
     channel: str
     evidence: dict[str, Any]
     rivals: tuple[str, ...] = ()
+    vehicle_stand_in: dict[str, float] = field(default_factory=dict)
+    """For a cause the vehicle file cannot hold: the vehicle-file values (``"body.drag_kD"``)
+    of its first rival that it can, fitted on the same data (quadratic drag ties with linear
+    drag on slow flights: the companion's model then flies the linear fit); empty otherwise."""
 
 
 @dataclass
@@ -387,7 +392,8 @@ class _Run:
         fit = self._fit_table(ctx, P0, P_ext, (*chans, *pos), selector)
         regimes = self._regimes(ctx, P0, P_ext, chans, selector)
         corr = self._correlation(ctx, P0, P_ext, chans, selector)
-        updates = file_updates({f.effect for f in findings}, P0, P_ext, ctx)
+        stand_ins = {f.effect: f.vehicle_stand_in for f in findings if f.vehicle_stand_in}
+        updates = file_updates({f.effect for f in findings}, P0, P_ext, ctx, stand_ins)
         return Diagnosis(
             verdict=verdict,
             findings=findings,
@@ -542,6 +548,9 @@ class _Run:
                     r: {"information_criterion": b, "parameters": _rival_params(r, f.P, selector)}
                     for r, b, f in sel.rivals[c]
                 }
+            stand_in = _vehicle_stand_in(c, sel.rivals.get(c, []), prob.ctx.m_body)
+            if stand_in:
+                evidence["vehicle_stand_in"] = stand_in
             out.append(
                 Finding(
                     effect=c,
@@ -554,6 +563,7 @@ class _Run:
                     channel="+".join(chans),
                     evidence=evidence,
                     rivals=rivals,
+                    vehicle_stand_in=stand_in,
                 )
             )
         return out
@@ -634,6 +644,19 @@ class _Run:
                 entry["n"] = len(e)
             out[c] = entry
         return out
+
+
+def _vehicle_stand_in(
+    cause: str, rivals: Sequence[tuple[str, float, FitResult]], m_body: float
+) -> dict[str, float]:
+    """:attr:`Finding.vehicle_stand_in` of ``cause`` from its ``rivals`` (name, BIC, fit)."""
+    if CATALOG[cause].vehicle_file is not None:
+        return {}
+    for name, _, fit in rivals:
+        writer = CATALOG[name].vehicle_file
+        if writer is not None:
+            return writer(fit.P, m_body)
+    return {}
 
 
 def _rival_params(cause: str, P: Mapping[str, float], sel: Selector) -> dict[str, float]:

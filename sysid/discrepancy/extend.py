@@ -6,7 +6,10 @@ and the updated vehicle file (the schema of config/vehicle/*.toml).
   companion normalise thrust by the file's mass, so this reproduces the payload's dynamics
   (for the battery current of the heavier vehicle run the emulator with ``--payload``).
 - Structural effects become ``[effects.*]`` tables of the emulator file (the vehicle file has
-  no place for them: the companion's nominal model does not know them).
+  no place for them: the companion's nominal model does not know them). Where such a finding
+  ties with a parameter cause (quadratic drag with linear drag on slow flights), the vehicle
+  file takes that rival's fit on the same data instead (``Finding.vehicle_stand_in``): the
+  nearest the companion's model comes to the finding, marked in the file's header.
 - ``payload_change`` and ``wind`` are not file parameters: the first is an event (emulator
   ``--payload`` / PARAM_SET ``SIM_PAYLOAD_KG`` at the time found), the second is handed over to
   the GP disturbance map; both are written as comments.
@@ -50,10 +53,12 @@ VEHICLE_LAYOUT: dict[str, tuple[str, ...]] = {
 """The base sections of a vehicle file (config/vehicle/*.toml), in their order."""
 
 
-def base_values(d: Diagnosis) -> dict[str, dict[str, float]]:
+def base_values(d: Diagnosis, stand_ins: bool = False) -> dict[str, dict[str, float]]:
     """The base sections after the findings: each parameter cause's ``vehicle_file`` values,
-    of the nominal model, overwritten by the found causes' fitted ones; then ``a_T`` rescaled
-    by the mass ratio (the companion and the emulator normalise thrust by the file's mass)."""
+    of the nominal model, overwritten by the found causes' fitted ones (``stand_ins``: then by
+    the structural findings' stand-ins where no found cause set the key, as the vehicle file
+    takes them); then ``a_T`` rescaled by the mass ratio (the companion and the emulator
+    normalise thrust by the file's mass)."""
     v = d.vehicle
     m_b = v.body.mass
     found = {f.effect for f in d.findings}
@@ -61,9 +66,15 @@ def base_values(d: Diagnosis) -> dict[str, dict[str, float]]:
     for cause in CATALOG.values():
         if cause.vehicle_file is not None:
             vals.update(cause.vehicle_file(d.nominal, m_b))
+    owned: set[str] = set()
     for name, cause in CATALOG.items():
         if cause.vehicle_file is not None and name in found:
-            vals.update(cause.vehicle_file(d.extended, m_b))
+            fitted = cause.vehicle_file(d.extended, m_b)
+            vals.update(fitted)
+            owned.update(fitted)
+    if stand_ins:
+        for f in d.findings:
+            vals.update({k: x for k, x in f.vehicle_stand_in.items() if k not in owned})
     vals["thrust.a_T"] = vals["thrust.a_T"] * vals["body.mass"] / m_b
     return {sec: {k: vals[f"{sec}.{k}"] for k in keys} for sec, keys in VEHICLE_LAYOUT.items()}
 
@@ -105,8 +116,15 @@ def vehicle_toml(d: Diagnosis, source: str) -> str:
             "# Effects found that a vehicle file cannot hold (see the extended emulator file): "
             + ", ".join(struct)
         )
+    for f in d.findings:
+        if f.vehicle_stand_in:
+            rival = next(r for r in f.rivals if CATALOG[r].vehicle_file is not None)
+            head.append(
+                f"# {', '.join(sorted(f.vehicle_stand_in))}: {rival}'s fit on the same data, "
+                f"standing in for {f.effect} (they tie there)"
+            )
     head.append("")
-    return "\n".join(head + _sections(base_values(d), _changed(d, "vehicle")))
+    return "\n".join(head + _sections(base_values(d, True), _changed(d, "vehicle")))
 
 
 def emulator_toml(d: Diagnosis, emulator: EmulatorConfig | None, wind_file: str) -> str:
@@ -201,7 +219,8 @@ def write_extended(
 
 
 def vehicle_params_of(d: Diagnosis) -> VehicleParams:
-    """The updated vehicle as parameters (what :func:`vehicle_toml` writes)."""
+    """The base parameters of the extended simulation (with :func:`emulator_toml`'s effects;
+    :func:`vehicle_toml` writes them with the stand-ins)."""
     v = base_values(d)
     return VehicleParams(
         AttitudeParams(**v["attitude"]), ThrustParams(**v["thrust"]), BodyParams(**v["body"])
