@@ -74,6 +74,7 @@ from companion.explore.active import (
 )
 from companion.flight import mission
 from companion.flight.loop import FlightError, FlightLoop
+from companion.flight.testbed import THESIS_PATH_ALTITUDE_M
 from companion.gp.disturbance import DisturbanceSamples
 from companion.gp.model import GPMap, Kernel
 from companion.model.quadrotor import NominalModel
@@ -125,7 +126,7 @@ class ExploreOptions:
     n_points: int = 10
     radius: float = 2.0
     speed: float = 2.0
-    altitude: float = 1.0
+    altitude: float = THESIS_PATH_ALTITUDE_M
     bounds: Bounds = ENVIRONMENT
     margin: float = 1.0
     resolution: float = 0.5

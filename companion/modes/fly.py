@@ -25,6 +25,7 @@ from companion.control.base import HoldReference
 from companion.control.pid import PositionPID
 from companion.errors import UsageError
 from companion.flight import mission
+from companion.flight.testbed import THESIS_PATH_ALTITUDE_M
 from companion.model.quadrotor import NominalModel
 from companion.modes.laps import CONTROLLERS, fly_reference
 from companion.modes.session import Session, SessionOptions
@@ -64,7 +65,7 @@ class FlyOptions:
     controller: str = "pid"
     path: str = "square"
     speed: float = 1.0
-    altitude: float = 1.0
+    altitude: float = THESIS_PATH_ALTITUDE_M
     progress: bool = True
     gp: FsPath | None = None
     mpcc: FsPath | MpccConfig | None = None  # MPCC settings; None: the defaults

@@ -24,6 +24,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse
 from numpy.typing import NDArray
 
+from companion.flight.testbed import THESIS_PATH_ALTITUDE_M
 from companion.modes.wind_figures import DPI, ITERATION_COLOURS
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import THESIS_OBSTACLE, Obstacle, ellipse_axes
@@ -170,7 +171,7 @@ def lemniscate_track_figure(
     *,
     r_quad: float = MpccConfig().r_quad,
     delta: float = MpccConfig().delta,
-    altitude: float = 1.0,
+    altitude: float = THESIS_PATH_ALTITUDE_M,
 ) -> Path:
     """The thesis scene (``companion fly --path lemniscate``, the obstacle at the origin) for
     MPCC flight logs ``(label, file)``; ``r_quad`` [m] the radius the constraints used."""
