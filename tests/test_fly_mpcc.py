@@ -26,13 +26,17 @@ def test_mpcc_lap_around_the_obstacle_without_collision(tmp_path: Path) -> None:
     result = run_fly(
         FlyOptions(session=session, controller="mpcc", path="lemniscate", progress=False)
     )
-    print({k: result[k] for k in ("contour_rmse_m", "prediction_rmse_m", "min_clearance_m")})
+    keys = ("contour_rmse_m", "prediction_rmse_m", "min_clearance_m", "command_step_p90_near_deg")
+    print({k: result[k] for k in keys})
     assert result["collisions"] == 0
     assert result["solver_failures"] == 0
     assert result["lap_completed"]
     assert result["progress_m"] >= result["path_length_m"] - 0.05
     assert result["lap_time_s"] < 2.0 * result["path_length_m"] / 1.0  # flew the lap, >= 1 m/s
     assert result["contour_rmse_m"] < 0.4
+    # no chatter near the obstacle: without the input-change cost the 90th percentile of the
+    # step-to-step roll or pitch change within 1.5 m of the disc was 71 deg on this lap
+    assert result["command_step_p90_near_deg"] < 25.0
     recording = read_recording(tmp_path / "m.mcap")
     assert len(recording.topic("/plan")) > 100  # the plans are in the flight log
     assert {"/path", "/state", "/setpoint"} <= set(recording.topics)
@@ -50,7 +54,7 @@ def test_a_stalled_lap_is_reported_unfinished() -> None:
         steps.append(controller)
         return state
 
-    loop = SimpleNamespace(require_state=lambda: state, step=step)
+    loop = SimpleNamespace(require_state=lambda: state, step=step, last_command=np.zeros(4))
     lap = MpccLap(ctrl, None)  # type: ignore[arg-type]
     bar = SimpleNamespace(update=lambda n: None)
     lap.fly(loop, None, None, bar)  # type: ignore[arg-type]

@@ -35,7 +35,16 @@ from companion.mpcc.controller import (
     sqp_options,
     structure_of,
 )
-from companion.mpcc.ocp import NXA, MpccOcp, OcpStructure, gp_params, path_errors, path_errors_np
+from companion.mpcc.ocp import (
+    NXA,
+    STAGE_OBSTACLES,
+    STAGE_RATE,
+    MpccOcp,
+    OcpStructure,
+    gp_params,
+    path_errors,
+    path_errors_np,
+)
 from companion.mpcc.sim import (
     constant_wind,
     obstacle_clearance,
@@ -259,7 +268,7 @@ def _instance(ocp: MpccOcp, path: Lemniscate, model: NominalModel) -> dict[str, 
     pg = ocp.global_params(model.p, gp_params(None, 30, "rbf"), MpccWeights().vector(), 9.81, 0)
     ps = np.zeros((ocp.n_stage, ocp.N))
     ps[0] = 2.0
-    ps[1:] = inactive_params(1).T
+    ps[STAGE_OBSTACLES:] = inactive_params(1).T
     x0 = np.zeros(NXA)
     x0[0:3] = path.position(0.0)
     X = np.tile(x0, (ocp.N + 1, 1))
@@ -339,7 +348,9 @@ def test_lap_of_the_lemniscate_around_the_obstacle(
     assert np.min(clearance) > config.r_quad - 0.01  # never into the obstacle
     d = path_distance(lemniscate, res.X[:, 0:3])
     far = obstacle_clearance(res.X, THESIS_OBSTACLE.centre, 0.0) > 2.5
-    assert np.sqrt(np.mean(d[far] ** 2)) < 0.08  # on the path away from the obstacle
+    # on the path away from the obstacle (0.046 m without the input-change cost, 0.099 m with
+    # its 5.0: the first move is damped, so the turns are taken wider)
+    assert np.sqrt(np.mean(d[far] ** 2)) < 0.12
     assert np.sqrt(np.mean(d**2)) < 0.25  # including the way round it
     assert np.all(np.isfinite(res.U))
     assert ctrl.stats.failures == 0 and ctrl.stats.brakes == 0
@@ -444,3 +455,19 @@ def test_prediction_tracker_scores_each_lead_time_once() -> None:
         tracker.add(0.02 * k, times + 0.02 * k, pos, vel)
     tracker.observe(0.05, np.zeros(3))  # only the plan at t = 0 had 0.05 on its grid
     assert tracker.count.tolist() == [1, 1, 1, 1]
+
+
+def test_the_input_change_cost_is_the_weighted_squared_change_from_the_last_command(
+    ocp: MpccOcp, lemniscate: Lemniscate, model: NominalModel
+) -> None:
+    """Stage cost with the input-change weight w_r and previous commands (phi_p, theta_p)
+    minus the cost without: w_r ((phi_d - phi_p)^2 + (theta_d - theta_p)^2), nothing else."""
+    inst = _instance(ocp, lemniscate, model)
+    X, U = ocp.unpack(inst["w"])
+    u = U[0].copy()
+    u[0:2] = (0.3, -0.1)
+    ps = inst["ps"][:, 0].copy()
+    base = float(ocp.stage_eval_fn(X[0], u, inst["pg"], ps)[1])
+    ps[STAGE_RATE] = (2.5, 0.1, 0.2)
+    with_change = float(ocp.stage_eval_fn(X[0], u, inst["pg"], ps)[1])
+    assert with_change - base == pytest.approx(2.5 * (0.2**2 + 0.3**2), rel=1e-12)

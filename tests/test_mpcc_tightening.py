@@ -21,7 +21,7 @@ from companion.mpcc.ocp import MpccOcp
 from companion.mpcc.sim import fan_wind, obstacle_clearance, simulate
 from companion.mpcc.solver import SqpSolver
 from companion.mpcc.tightening import ModelError, ModelErrorPrior, sampling_margin
-from companion.path.metrics import lap_safety
+from companion.path.metrics import command_steps, lap_safety
 from companion.path.paths import Lemniscate
 
 NONEXISTENT_CACHE = FsPath("/nonexistent/windnav-test-cache")
@@ -111,6 +111,20 @@ def test_lap_safety_counts_and_separates_the_detour() -> None:
     assert out["contour_rmse_away_m"] == pytest.approx(0.1)
     with pytest.raises(ValueError, match="equal"):
         lap_safety(errors, clear[:3])
+
+
+def test_command_steps_are_the_p90_of_the_larger_angle_change_near_and_away() -> None:
+    deg = np.radians
+    roll = deg([0.0, 10.0, 10.0, -30.0, -30.0, -29.0])
+    pitch = deg([0.0, 0.0, 4.0, -30.0, -20.0, -20.0])
+    commands = np.column_stack([roll, pitch, np.zeros(6), np.full(6, 9.81)])
+    clear = np.array([3.0, 3.0, 2.0, 0.5, 0.4, 1.0])  # steps 3, 4, 5 end near the disc
+    out = command_steps(commands, clear, near_m=1.5)
+    assert out["command_step_p90_near_deg"] == pytest.approx(np.percentile([40, 10, 1], 90))
+    assert out["command_step_p90_away_deg"] == pytest.approx(np.percentile([10, 4], 90))
+    assert np.isnan(command_steps(commands, np.full(6, 9.0))["command_step_p90_near_deg"])
+    with pytest.raises(ValueError, match="commands"):
+        command_steps(commands[:, 0], clear)
 
 
 @pytest.mark.parametrize("tighten", [False, True])

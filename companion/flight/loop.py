@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.control.base import Controller, finite_or
 from companion.errors import CompanionError
@@ -66,6 +67,8 @@ class FlightLoop:
         self.stats = LoopStats()
         self._wall_start = time.monotonic()
         self.last_state: VehicleState | None = None
+        self.last_command: NDArray[np.float64] | None = None
+        """The input (4,) sent at the last step: roll, pitch [rad], yaw rate [rad/s], T_d."""
         self.halted = False
         self._mode = ""
         self._armed: bool | None = None
@@ -123,6 +126,7 @@ class FlightLoop:
             if u is not raw:
                 self.stats.fallbacks += 1
                 self.sink.event(state.t, "controller output not finite: hover", kind="fallback")
+        self.last_command = u
         thrust_cmd = self.link.send_attitude(u, state.voltage, float(state.euler[2]))
         if thrust_cmd is not None:  # logged at the time it takes effect
             self.sink.setpoint(self.link.step_time_ms / 1000.0, u, thrust_cmd)

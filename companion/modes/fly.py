@@ -181,4 +181,4 @@ def run_fly(options: FlyOptions) -> dict[str, Any]:
         "frames_rejected": link_stats.rejected,
         "record": str(options.session.record) if options.session.record else None,
     }
-    return result | lap_ctrl.figures()
+    return result | lap_ctrl.figures(clear)

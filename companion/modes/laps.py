@@ -23,10 +23,11 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 from tqdm import tqdm
 
 from companion.config import load
@@ -41,6 +42,7 @@ from companion.model.quadrotor import NominalModel
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import THESIS_OBSTACLE, Obstacle
 from companion.mpcc.controller import MpccController
+from companion.path.metrics import command_steps
 from companion.path.paths import Path, TrackingReference
 from companion.state import VehicleState
 from companion.telemetry.sink import TelemetrySink
@@ -49,6 +51,7 @@ if TYPE_CHECKING:
     from companion.modes.fly import FlyOptions
 
 log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
 
 
 def lap_time_limit_s(length: float) -> float:
@@ -99,8 +102,9 @@ class Lap(Protocol):
         vehicle there. Returns the states of the lap."""
         ...
 
-    def figures(self) -> dict[str, Any]:
-        """The controller's own results, merged into the report."""
+    def figures(self, clearance: FloatArray) -> dict[str, Any]:
+        """The controller's own results, merged into the report; ``clearance`` (n,) [m] of
+        the lap's states to the obstacle disc (:mod:`companion.path.metrics`)."""
         ...
 
 
@@ -125,7 +129,8 @@ class TrackingLap:
         lap = TrackingReference(self.path, self.speed, t_start=t0 + 0.05, ramp_time=2.0)
         return fly_reference(loop, ctrl, lap, lap.duration + 2.0, bar)
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self, clearance: FloatArray) -> dict[str, Any]:
+        del clearance
         return {"speed_m_s": self.speed}
 
 
@@ -154,6 +159,7 @@ class MpccLap:
     controller: MpccController
     options: FlyOptions
     completed: bool = False  # set by fly(): the end of the path reached, at rest
+    commands: list[FloatArray] = field(default_factory=list)  # set by fly(): one per state
 
     @property
     def obstacles(self) -> list[Obstacle]:
@@ -169,9 +175,12 @@ class MpccLap:
         length = ctrl.path.length
         last_plan_t = math.nan
         self.completed = False
+        self.commands = []
         for _ in range(math.ceil(lap_time_limit_s(length) * mission.STEPS_PER_S)):
             state = loop.step(ctrl)
             states.append(state)
+            assert loop.last_command is not None  # set by every step
+            self.commands.append(loop.last_command)
             bar.update(1)
             plan = ctrl.plan
             if plan is not None and plan.t != last_plan_t:
@@ -189,9 +198,10 @@ class MpccLap:
             )
         return states
 
-    def figures(self) -> dict[str, Any]:
+    def figures(self, clearance: FloatArray) -> dict[str, Any]:
         ctrl, s = self.controller, self.controller.stats
-        return {
+        steps = command_steps(self.commands, clearance) if len(clearance) else {}
+        return steps | {
             "lap_completed": self.completed,
             "progress_m": ctrl.progress,
             "constraints": {v: k for k, v in CONSTRAINTS.items()}[ctrl.config.constraint],

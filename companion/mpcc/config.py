@@ -18,6 +18,13 @@ Table 3-1 lists six cost weights whose names were lost in the text (5.0, 1.0, 1.
     vertical  10.0  [1/m^2]        vertical contour error e_v (the thesis flew 2-D at a fixed
                                    altitude: the altitude is held stiffly)
 
+Not in the table: ``input_change`` 5.0 [1/rad^2] on ``(phi_d - phi_prev)^2 + (theta_d -
+theta_prev)^2``, the change of the first roll and pitch commands from those sent last (the
+module docstring of :mod:`companion.mpcc.ocp`). Without it the real-time iteration's commands
+jumped between the +-40 deg bounds from one 50 ms step to the next near the obstacle, on the
+emulator and on PX4 SIH, and the flown track left the plan there; 10 made the crossing-fans
+lap without GP slow (README, "Safe navigation, measured": the input-change cost).
+
 Rationale: contour is the largest of the planar weights (the controller is judged on it), lag
 and speed balance each other (equal weights: one metre of lag costs what 1 m/s of speed
 deficit costs), the tiny 0.02 only makes sense on radian-valued roll and pitch commands (an
@@ -51,6 +58,7 @@ class MpccWeights:
     vertical: float = bounded(0.0, 1e4, "1/m^2", 10.0)
     slack_linear: float = bounded(0.0, 1e6, "1/m", 1000.0)
     slack_quadratic: float = bounded(1e-3, 1e6, "1/m^2", 1000.0)
+    input_change: float = bounded(0.0, 1e4, "1/rad^2", 5.0)
 
     def vector(self) -> tuple[float, ...]:
         """Weights in the order of :data:`companion.mpcc.ocp.WEIGHT_NAMES`."""

@@ -59,7 +59,16 @@ from companion.model.quadrotor import (
 )
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import Obstacle, obstacle_params
-from companion.mpcc.ocp import IS, NUA, NXA, MpccOcp, OcpStructure, gp_params
+from companion.mpcc.ocp import (
+    IS,
+    NUA,
+    NXA,
+    STAGE_OBSTACLES,
+    STAGE_RATE,
+    MpccOcp,
+    OcpStructure,
+    gp_params,
+)
 from companion.mpcc.solver import SolveResult, SqpOptions, SqpSolver, shift_multipliers, shift_plan
 from companion.mpcc.tightening import ModelError, ModelErrorPrior, sampling_margin
 from companion.mpcc.uncertainty import CovariancePropagator, position_covariance
@@ -655,8 +664,10 @@ class MpccController:
         self._last_cov = cov
         ps = np.zeros((ocp.n_stage, self.N))
         ps[0] = self._v_ref(X[:-1, IS])
+        if self._history:
+            ps[STAGE_RATE, 0] = [self.config.weights.input_change, *self._history[-1][1][0:2]]
         tangents = self.path.tangent(X[:, IS])  # the first for the side, the rest for stages
-        ps[1:] = obstacle_params(
+        ps[STAGE_OBSTACLES:] = obstacle_params(
             self.obstacles,
             X[1:, 0:2],
             cov[1:],

@@ -41,9 +41,13 @@ no GP, and a zero map gives exactly zero too).
 ``p_{k+1} = F(x_k, u_k)[0:2]`` with stage k's slack, so positions 1..N are covered and every
 row is a function of one stage's variables (the structure HPIPM needs).
 
+**Input change**: ``w_r ((phi_d - phi_prev)^2 + (theta_d - theta_prev)^2)`` with per-stage
+weight and previous commands, set at stage 0 to the commands sent last (the move suppression of
+the first input: a cost coupling successive stages would break the one-stage structure).
+
 Parameters: the global vector ``[model p (7), GP mean block, weights, T_ref, gp_gain]`` and per
-stage ``[v_ref, obstacle slots (max_obstacles x 10)]``: a retrained map, new weights, new
-obstacles or a new speed need no rebuild.
+stage ``[v_ref, w_r, phi_prev, theta_prev, obstacle slots (max_obstacles x 10)]``: a retrained
+map, new weights, new obstacles or a new speed need no rebuild.
 
 Two CasADi functions come out: :attr:`MpccOcp.qp_data`, which linearises the problem at an
 iterate into the QP of one SQP step (structure: ``[x0 u0 x1 u1 ... xN]``, rows ``[gap_k,
@@ -98,6 +102,12 @@ PATH_Z: Final = (0, 1, 2, 3, 4, 5, IS)
 and the speed along the path depend on the path at ``s``). With the inputs' diagonal quadratic
 terms these two blocks are all the curvature a stage has, so convexifying them (eigenvalue
 clipping) convexifies the stage."""
+STAGE_RATE: Final = slice(1, 4)
+"""Stage parameters of the input-change cost: weight [1/rad^2], previous roll and pitch
+commands [rad] (the controller sets the weight at stage 0 only: the change from the command
+sent last)."""
+STAGE_OBSTACLES: Final = 4
+"""Where a stage's obstacle slots start in its parameters."""
 PROGRESS_REG: Final = 1e-3
 """Weight [s^2/m^2] of ``(v_s - v_ref)^2``: regularises the progress input (its real price is
 the lag error)."""
@@ -205,7 +215,7 @@ class MpccOcp:
         self.gp_layout = param_layout(st.n_inducing)
         self.n_gp = self.gp_layout.n_mean
         self.n_global = NP + self.n_gp + len(WEIGHT_NAMES) + len(GLOBAL_TAIL)
-        self.n_stage = 1 + self.n_obs * N_OBST_PARAMS
+        self.n_stage = STAGE_OBSTACLES + self.n_obs * N_OBST_PARAMS
         self.nw = self.N * NZ + NXA
         self.n_rows = self.N * (NXA + self.n_obs)
         self._gp_fns = casadi_gp_functions(st.n_inducing, st.kernel)
@@ -302,11 +312,12 @@ class MpccOcp:
             ca.sqrt(w[5]) * u[2],
             ca.sqrt(w[6]) * (u[3] - thrust_ref),
             ca.sqrt(w[8]) * u[IU_SLACK],
+            ca.sqrt(ps[STAGE_RATE][0]) * (u[0:2] - ps[STAGE_RATE][1:3]),
         )
         ell = ca.sumsqr(r) + w[7] * u[IU_SLACK]
         curv, _ = ca.hessian(ell - ca.dot(lam, F_nom), z)
         H = ca.densify(curv)
-        h = casadi_rows(F[0:2], ps[1:], self.n_obs) + u[IU_SLACK]
+        h = casadi_rows(F[0:2], ps[STAGE_OBSTACLES:], self.n_obs) + u[IU_SLACK]
         stage = ca.Function(
             "mpcc_stage",
             [x, u, lam, pglob, ps],

@@ -36,4 +36,28 @@ def lap_safety(errors: ArrayLike, clearance: ArrayLike, near_m: float = NEAR_M) 
     }
 
 
-__all__ = ["NEAR_M", "lap_safety"]
+def command_steps(
+    commands: ArrayLike, clearance: ArrayLike, near_m: float = NEAR_M
+) -> dict[str, float]:
+    """How much the roll and pitch commands jump between control steps: the 90th percentile
+    of the larger of ``|d roll|`` and ``|d pitch|`` [deg] over successive rows of
+    ``commands`` (n, >= 2) [rad], ``command_step_p90_near_deg`` where the later sample's
+    ``clearance`` (n,) [m] is within ``near_m`` of the disc, ``command_step_p90_away_deg``
+    elsewhere (NaN where there are no such steps)."""
+    u = np.asarray(commands, dtype=np.float64)
+    c = np.asarray(clearance, dtype=np.float64)
+    if u.ndim != 2 or u.shape[1] < 2 or c.shape != (u.shape[0],):
+        raise ValueError(f"commands {u.shape} and clearance {c.shape}: need (n, >= 2) and (n,)")
+    step = np.degrees(np.max(np.abs(np.diff(u[:, 0:2], axis=0)), axis=1))
+    near = c[1:] < near_m
+
+    def p90(x: np.ndarray) -> float:
+        return float(np.percentile(x, 90)) if x.size else math.nan
+
+    return {
+        "command_step_p90_near_deg": p90(step[near]),
+        "command_step_p90_away_deg": p90(step[~near]),
+    }
+
+
+__all__ = ["NEAR_M", "command_steps", "lap_safety"]
