@@ -78,6 +78,7 @@ def _lap(
         "contour_rmse_m": contour,
         "contour_rmse_away_m": away,
         "prediction_rmse_m": 2 * contour,
+        "command_step_p90_near_deg": 10 * contour,
         "lap_time_s": lap_time,
     }
 
@@ -98,6 +99,7 @@ def test_summarise_counts_entries_and_rates() -> None:
     assert out["contour_rmse_m"]["median"] == pytest.approx(0.3)
     assert out["contour_rmse_away_m"]["median"] == pytest.approx(0.15)  # NaN left out
     assert out["prediction_rmse_m"]["median"] == pytest.approx(0.6)
+    assert out["command_step_p90_near_deg"]["median"] == pytest.approx(3.0)
     assert out["laps_per_min"] == pytest.approx(6.0) and out["workers"] == 2
 
 

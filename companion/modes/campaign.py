@@ -24,7 +24,9 @@ sample inside the r_quad + r_obst disc), ``entry_steps`` and ``steps_near`` (sam
 and within 1.5 m of it, over all laps), ``per_step_violation_rate`` (their ratio),
 ``min_clearance_m`` (over all laps), ``contour_rmse_m`` {median, p95} and
 ``contour_rmse_away_m`` {median} (farther than 1.5 m from the disc: the tracking without the
-detour), ``prediction_rmse_m`` {median} (1 s ahead), ``laps_completed`` (laps that reached
+detour), ``prediction_rmse_m`` {median} (1 s ahead), ``command_step_p90_near_deg`` {median}
+(how much the roll and pitch commands jump between steps near the obstacle: chatter),
+``laps_completed`` (laps that reached
 the end of the path within :func:`~companion.modes.laps.lap_time_limit_s`; the others stopped
 short, typically stalled in front of the obstacle), ``lap_time_s`` {median} (of the completed
 laps; NaN when none), ``laps_per_min`` (wall clock) and ``workers``; plus the per-lap
@@ -79,6 +81,7 @@ PER_LAP_KEYS: Final = (
     "lap_time_s",
     "contour_rmse_m",
     "contour_rmse_away_m",
+    "command_step_p90_near_deg",
     "prediction_rmse_m",
     "min_clearance_m",
     "entry_steps",
@@ -296,6 +299,9 @@ def summarise(per_lap: Sequence[dict[str, Any]], wall_s: float, workers: int) ->
         },
         "contour_rmse_away_m": {"median": _median([r["contour_rmse_away_m"] for r in per_lap])},
         "prediction_rmse_m": {"median": _median([r["prediction_rmse_m"] for r in per_lap])},
+        "command_step_p90_near_deg": {
+            "median": _median([r["command_step_p90_near_deg"] for r in per_lap])
+        },
         "laps_completed": sum(1 for r in per_lap if r["lap_completed"]),
         "lap_time_s": {"median": _median([r["lap_time_s"] for r in per_lap if r["lap_completed"]])},
         "laps_per_min": 60.0 * len(per_lap) / wall_s if wall_s > 0 else math.nan,
