@@ -37,6 +37,7 @@ from pymavlink import mavutil
 from companion.flight.testbed import SIH_PATH_ALTITUDE_M
 from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.session import SessionOptions
+from companion.mpcc.config import MpccConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNDLE = ROOT.parent / "shared" / "px4_sih"
@@ -176,11 +177,18 @@ def fly_path(
     controller: str,
     path: str,
     altitude: float = SIH_PATH_ALTITUDE_M,
+    mpcc: MpccConfig | None = None,
 ) -> tuple[TruthStream, dict[str, Any]]:
-    """Fly ``path`` with ``controller`` at ``altitude`` [m] on ``px4`` with SIH's truth
-    collected; returns the truth and the flight's results (``run_fly``)."""
+    """Fly ``path`` with ``controller`` (``mpcc``: its settings, None the defaults) at
+    ``altitude`` [m] on ``px4`` with SIH's truth collected; returns the truth and the flight's
+    results (``run_fly``)."""
     options = FlyOptions(
-        session=session, controller=controller, path=path, altitude=altitude, progress=False
+        session=session,
+        controller=controller,
+        path=path,
+        altitude=altitude,
+        progress=False,
+        mpcc=mpcc,
     )
     with truth_stream(px4) as truth:
         result = run_fly(options)

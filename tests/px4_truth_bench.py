@@ -1,15 +1,17 @@
 """Benchmark: what PX4's estimator reports against SIH's truth, in the MPCC lap.
 
-    python -m tests.px4_truth_bench [--altitudes 1 2.5] [--laps 3]
+    python -m tests.px4_truth_bench [--altitudes 1 2.5] [--laps 3] [--input-change 5]
 
-For each altitude and lap it boots one PX4 (``tests/px4_sih.py``), collects SIH's truth
-(HIL_STATE_QUATERNION) while the companion flies the MPCC lemniscate with the vehicle
-identified on SIH, and prints per lap: how often the truth touched the ground (1 is the
-landing at the end), the EKF height minus the true height while airborne (percentiles 5, 50,
-95 and the largest magnitude [m]), the lap time and the clearance the companion measured on
-the estimate. The truth carries no time stamp (SIH leaves ``time_usec`` at 0): it is placed
-on the log's clock by the shift that best matches the two height series. This prints what it
-measured; nothing is asserted (the test of the rule is in ``tests/test_px4_sih.py``).
+For each altitude, MPCC ``input_change`` weight (default: the configured one) and lap it
+boots one PX4 (``tests/px4_sih.py``), collects SIH's truth (HIL_STATE_QUATERNION) while the
+companion flies the MPCC lemniscate with the vehicle identified on SIH, and prints per lap: how
+often the truth touched the ground (1 is the landing at the end), the EKF height minus the
+true height while airborne (percentiles 5, 50, 95 and the largest magnitude [m]), the lap
+time, the clearance the companion measured on the estimate and the 90th percentile of the
+command step near the obstacle (chatter). The truth carries no time stamp (SIH leaves
+``time_usec`` at 0): it is placed on the log's clock by the shift that best matches the two
+height series. This prints what it measured; nothing is asserted (the test of the rule is in
+``tests/test_px4_sih.py``).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 
 from companion.config import load_vehicle
 from companion.modes.session import SessionOptions
+from companion.mpcc.config import MpccConfig, MpccWeights
 from companion.telemetry.mcap_reader import read_recording
 from tests import px4_sih
 from tests.paths import ROOT
@@ -53,40 +56,49 @@ def height_error(truth: px4_sih.TruthStream, t_log: np.ndarray, z_log: np.ndarra
     return out
 
 
-def fly_lap(altitude: float, record: Path) -> tuple[px4_sih.TruthStream, dict[str, Any]]:
-    """One MPCC lap at ``altitude`` [m] on a fresh PX4 with SIH's truth collected, recorded
-    to ``record``."""
+def fly_lap(
+    altitude: float, record: Path, mpcc: MpccConfig
+) -> tuple[px4_sih.TruthStream, dict[str, Any]]:
+    """One MPCC lap at ``altitude`` [m] with ``mpcc`` on a fresh PX4 with SIH's truth
+    collected, recorded to ``record``."""
     with px4_sih.running(px4_sih.free_instance(1)) as px4:
         session = SessionOptions(
             vehicle=load_vehicle(IDENTIFIED), connect=px4.url, record=record, zenoh=False
         )
-        return px4_sih.fly_path(px4, session, "mpcc", "lemniscate", altitude)
+        return px4_sih.fly_path(px4, session, "mpcc", "lemniscate", altitude, mpcc)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m tests.px4_truth_bench", description=__doc__)
     parser.add_argument("--altitudes", type=float, nargs="+", default=[1.0, 2.5])
     parser.add_argument("--laps", type=int, default=3)
+    default_weight = MpccWeights().input_change
+    parser.add_argument("--input-change", type=float, nargs="+", default=[default_weight])
     args = parser.parse_args()
     print(
-        "| altitude [m] | lap | touchdowns | EKF - true height p5 / p50 / p95, max abs [m] "
-        "| lap time [s] | min clearance on the estimate [m] | entries |"
+        "| altitude [m] | input change | lap | touchdowns | EKF - true height p5 / p50 / p95, "
+        "max abs [m] | lap time [s] | min clearance on the estimate [m] | entries "
+        "| command step p90 near [deg] |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
+    runs = [
+        (a, w, lap) for a in args.altitudes for w in args.input_change for lap in range(args.laps)
+    ]
     with tempfile.TemporaryDirectory() as tmp:
-        for altitude in args.altitudes:
-            for lap in range(args.laps):
-                record = Path(tmp) / f"lap-{altitude:g}m-{lap}.mcap"
-                truth, r = fly_lap(altitude, record)
-                log = read_recording(record).flight_log()
-                err = height_error(truth, log.t, log.column("z"))
-                p5, p50, p95 = np.percentile(err, [5, 50, 95])
-                print(
-                    f"| {altitude:g} | {lap} | {truth.touchdowns()} | {p5:+.2f} / {p50:+.2f} / "
-                    f"{p95:+.2f}, {np.max(np.abs(err)):.2f} | {r['lap_time_s']:.1f} | "
-                    f"{r['min_clearance_m']:+.3f} | {r['collisions']} |",
-                    flush=True,
-                )
+        for altitude, weight, lap in runs:
+            mpcc = MpccConfig(weights=MpccWeights(input_change=weight))
+            record = Path(tmp) / f"lap-{altitude:g}m-{weight:g}-{lap}.mcap"
+            truth, r = fly_lap(altitude, record, mpcc)
+            log = read_recording(record).flight_log()
+            err = height_error(truth, log.t, log.column("z"))
+            p5, p50, p95 = np.percentile(err, [5, 50, 95])
+            print(
+                f"| {altitude:g} | {weight:g} | {lap} | {truth.touchdowns()} | {p5:+.2f} / "
+                f"{p50:+.2f} / {p95:+.2f}, {np.max(np.abs(err)):.2f} | "
+                f"{r['lap_time_s']:.1f} | {r['min_clearance_m']:+.3f} | {r['collisions']} | "
+                f"{r['command_step_p90_near_deg']:.1f} |",
+                flush=True,
+            )
     return 0
 
 

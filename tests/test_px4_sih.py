@@ -125,10 +125,10 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     assert result["solver_failures"] == 0
     assert result["lap_time_s"] < 40.0  # the whole lap was flown by progress
     assert result["contour_rmse_m"] < 0.6
-    # Outside the disc but for the one-step prediction error: the chance constraint allows an
-    # entry (delta = 0.05 per stage), and on PX4 laps have entered by millimetres (README,
-    # "Limits"); an entry deeper than 3 sigma of the measured one-step error is a failure.
-    assert result["min_clearance_m"] > -3.0 * result["prediction_rmse_1step_m"]
+    assert result["collisions"] == 0 and result["min_clearance_m"] > 0.0
+    # the commands do not jump between the tilt bounds near the obstacle (without the
+    # input-change cost the 90th percentile of the step there was 31-71 deg on PX4, README)
+    assert result["command_step_p90_near_deg"] < 25.0
     assert "Mode: AUTO_LAND" in _events(record)
     assert not read_recording(record).topic("/state")[-1].data["armed"]
 
