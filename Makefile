@@ -26,7 +26,7 @@ test: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/mypy
 	# two workers on the two cores; the PX4 tests share one worker (xdist_group "px4")
-	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not realtime_alone"
+	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not realtime_alone" --durations=25
 	# the real-time MPCC lap on PX4 is scored on its clearance: alone, on a quiet machine
 	$(BIN)/pytest -q -m realtime_alone
 
