@@ -13,11 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.config import load_vehicle
+from companion.modes.px4_bank import SIH_LIFT_M, sih_flight_spec
 from companion.modes.session import Session, SessionOptions
 from companion.state import VehicleState
 from sysid.discrepancy.cli import load_inputs
 from sysid.discrepancy.synth import FlightSpec
-from sysid.routines import BankFlight, fly_bank_flight
+from sysid.routines import BANK_TAKEOFF_M, BankFlight, fly_bank_flight
 from tests.paths import VEHICLE
 
 
@@ -76,10 +77,11 @@ def test_the_program_flies_in_its_starts_frame(
 def test_a_bank_flight_on_the_emulator_is_read_back_with_its_excitation(tmp_path: Path) -> None:
     vehicle = load_vehicle(VEHICLE)
     record = tmp_path / "bank.mcap"
-    spec = FlightSpec(duration=20.0, low_z=(0.5, 0.6), control_period=0.05)  # as px4-bank's
+    spec = sih_flight_spec(20.0)  # as px4-bank's
     options = SessionOptions(vehicle=vehicle, seed=4, record=record, zenoh=False)
     with Session(options) as s:
-        result = fly_bank_flight(s.loop, vehicle, spec, np.random.default_rng(4))
+        rng = np.random.default_rng(4)
+        result = fly_bank_flight(s.loop, vehicle, spec, rng, BANK_TAKEOFF_M + SIH_LIFT_M)
     assert result.t_end - result.t_start >= spec.settle + spec.duration - 0.1
     (inp,) = load_inputs([str(record)], None, 0.02)
     assert inp.window is not None  # the OFFBOARD span: the settle, then the program
@@ -90,4 +92,4 @@ def test_a_bank_flight_on_the_emulator_is_read_back_with_its_excitation(tmp_path
     assert np.ptp(col["roll_cmd"]) > math.radians(10.0)
     assert np.ptp(col["pitch_cmd"]) > math.radians(10.0)
     assert np.ptp(col["thrust_cmd"]) > 0.1
-    assert col["z"].min() > 0.25 and col["z"].max() < spec.z_range[1] + 1.5
+    assert col["z"].min() > 0.5 * spec.low_z[0] and col["z"].max() < spec.z_range[1] + 1.5
