@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -29,6 +33,7 @@ from companion.mpcc.config import MpccConfig
 from companion.mpcc.ocp import gp_params
 from tests.gp_maps import small_map
 from tests.paths import VEHICLE
+from tests.procs import sigint_default
 
 WIND = wind_file("fan_x")
 
@@ -149,3 +154,31 @@ def test_a_stalled_lap_keeps_its_emulator_in_lockstep() -> None:
         t0 = mission.wait_ready(loop).t
         time.sleep(1.5)
         assert loop.step().t - t0 < 0.1  # one control period on (states come at 50 Hz)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_ctrl_c_keeps_the_laps_already_flown(tmp_path: Path) -> None:
+    """SIGINT after the first finished lap: exit 0 and the JSON of the finished laps, each
+    the lap its seed gives (one worker flies them in order)."""
+    out, err = tmp_path / "c.json", tmp_path / "stderr.txt"
+    argv = ["campaign", "--laps", "8", "--wind", str(WIND), "--workers", "1", "--seed", "5"]
+    with err.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "companion", *argv, "--json", str(out)],
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+            preexec_fn=sigint_default,  # the runner may ignore SIGINT; a terminal's Ctrl-C does not
+        )
+        deadline = time.monotonic() + 240.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if re.search(r"\| [1-7]/8 ", err.read_text()):  # the progress bar: a lap is done
+                break
+            time.sleep(0.2)
+        assert re.search(r"\| [1-7]/8 ", err.read_text()), err.read_text()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60.0) == 0, err.read_text()[-2000:]
+    res = json.loads(out.read_text())
+    assert res["interrupted"] and res["laps_planned"] == 8 and 1 <= res["laps"] < 8
+    seeds = [lap["seed"] for lap in res["per_lap"]]
+    assert seeds == lap_seeds(5, 8)[: res["laps"]]

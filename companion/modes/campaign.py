@@ -31,6 +31,10 @@ the end of the path within :func:`~companion.modes.laps.lap_time_limit_s`; the o
 short, typically stalled in front of the obstacle), ``lap_time_s`` {median} (of the completed
 laps; NaN when none), ``laps_per_min`` (wall clock) and ``workers``; plus the per-lap
 figures and the time per lap (wall, the lap process's CPU and the emulator's CPU).
+
+Ctrl-C (SIGINT) ends a campaign without losing the laps already flown: the laps in flight are
+dropped, and the results are those of the finished laps (``interrupted`` true, ``laps`` of
+``laps_planned``). Before the first lap finishes there is nothing to write.
 """
 
 from __future__ import annotations
@@ -342,24 +346,39 @@ def run_campaign(options: CampaignOptions) -> dict[str, Any]:
         t_ready = time.monotonic()
         pending = {actors[k % len(actors)].fly.remote(k, s): k for k, s in enumerate(seeds)}
         results: dict[int, dict[str, Any]] = {}
+        interrupted = False
         with tqdm(
             total=options.laps, desc="campaign", unit="lap", disable=not options.progress
         ) as bar:
-            while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
-                for ref in done:
-                    k, lap = ray.get(ref)
-                    results[k] = lap
-                    del pending[ref]
-                    bar.update(1)
-                    bar.set_postfix(entries=sum(r["entry_steps"] for r in results.values()))
+            try:
+                while pending:
+                    done, _ = ray.wait(list(pending), num_returns=1)
+                    for ref in done:
+                        k, lap = ray.get(ref)
+                        results[k] = lap
+                        del pending[ref]
+                        bar.update(1)
+                        bar.set_postfix(entries=sum(r["entry_steps"] for r in results.values()))
+            except KeyboardInterrupt:
+                if not results:
+                    raise
+                interrupted = True
+                log.warning(
+                    "interrupted: %d of %d laps flown; the results are theirs",
+                    len(results),
+                    options.laps,
+                )
+                for actor in actors:  # the laps in flight end with their processes
+                    ray.kill(actor)
     finally:
         ray.shutdown()
     wall = time.monotonic() - wall0
     cpu1 = os.times()
-    per_lap = [results[k] for k in range(options.laps)]
+    per_lap = [results[k] for k in sorted(results)]
     out: dict[str, Any] = {
         "mode": "campaign",
+        "interrupted": interrupted,
+        "laps_planned": options.laps,
         "seed": options.seed,
         "wind": str(options.wind),
         "gp": str(options.gp) if options.gp is not None else None,
