@@ -119,9 +119,10 @@ DEFAULT_CASES = ("clean", "clean", "mass", "linear_drag", "thrust_scale", "thrus
 
 
 def sih_flight_spec(duration_s: float) -> FlightSpec:
-    """The bank's program for SIH: every height :data:`SIH_LIFT_M` above the program the
-    bank flies on the emulator with a 0.5-0.6 m low hover (z 2.3-3.9 m, the low hover at
-    2.0-2.1 m), ``duration_s`` [s], commands on the companion's 20 Hz loop."""
+    """The bank's program for SIH: every height :data:`SIH_LIFT_M` above the one px4-bank
+    flew before (the bank's waypoints at 0.8-2.4 m, its low hover raised to 0.5-0.6 m), so
+    waypoints at 2.3-3.9 m and the low hover at 2.0-2.1 m; ``duration_s`` [s], commands on
+    the companion's 20 Hz loop."""
     base = FlightSpec()
     return FlightSpec(
         duration=duration_s,
