@@ -14,6 +14,7 @@ from sim_autopilot.mavlink.faults import (
     FaultConfigError,
     FaultInjector,
     LinkFaults,
+    instance,
     is_setpoint,
     message_id,
 )
@@ -80,10 +81,11 @@ def test_duplicates_come_right_after_the_original() -> None:
 def test_a_reordered_datagram_comes_after_its_successor() -> None:
     f = injector(reorder=0.3)
     out = [d for i in range(1000) for d, _ in f.process(RX, numbered(i), ADDR, 0.0)]
-    out += [d for d, _ in f.due(RX, 10.0)]  # the last one may still be held
+    last_held = f.pending(RX)  # the last one may still be held: it has no successor
+    out += [d for d, _ in f.due(RX, 10.0)]
     assert sorted(out) == sorted(numbered(i) for i in range(1000))  # nothing lost
     swaps = sum(1 for i in range(999) if out[i] == numbered(i + 1) and out[i + 1] == numbered(i))
-    assert swaps == f.stats.reordered["rx"] > 200
+    assert swaps + last_held == f.stats.reordered["rx"] > 200
 
 
 def test_a_held_datagram_is_released_after_hold_time() -> None:
@@ -144,6 +146,59 @@ def test_resends_and_other_messages_do_not_shift_the_pattern() -> None:
         return fates
 
     assert setpoint_fates(0) == setpoint_fates(3)
+
+
+def answer(step_ns: int) -> bytes:
+    """A client's lockstep answer to the step requested with ts1 = ``step_ns``."""
+    return frame(mavlink.MAVLink_timesync_message(123_456_789 + step_ns, step_ns))
+
+
+def command(confirmation: int) -> bytes:
+    return frame(mavlink.MAVLink_command_long_message(1, 1, 400, confirmation, 1, 0, 0, 0, 0, 0, 0))
+
+
+def test_instance_is_the_step_of_a_timesync_and_the_retry_of_a_command() -> None:
+    assert instance(answer(50_000_000), 111) == 50_000_000
+    assert instance(numbered(7), 111) == 7
+    assert [instance(command(c), 76) for c in (0, 1, 2)] == [0, 1, 2]
+    assert instance(HEARTBEAT, 0) == 0 and instance(b"", 111) == 0
+
+
+def test_a_second_answer_to_a_step_does_not_shift_later_steps() -> None:
+    """A slow client answers a re-sent request it crossed: an extra answer to that step. The
+    fate of every later step's first answer stays what it was."""
+
+    def first_answer_fates(extra_every: int) -> list[int]:
+        f = injector(3, loss=0.3)
+        fates = []
+        for step in range(1, 400):
+            fates.append(len(f.process(RX, answer(step * 10_000_000), ADDR, 0.0)))
+            if extra_every and step % extra_every == 0:
+                f.process(RX, answer(step * 10_000_000), ADDR, 0.0)
+        return fates
+
+    assert first_answer_fates(0) == first_answer_fates(3)
+    assert 0 in first_answer_fates(0)  # some answers were lost
+
+
+def test_a_command_retry_does_not_shift_the_next_command() -> None:
+    def first_transmissions(retries: int) -> list[int]:
+        f = injector(5, loss=0.4)
+        fates = []
+        for _ in range(200):
+            fates.append(len(f.process(RX, command(0), ADDR, 0.0)))
+            for c in range(1, retries + 1):
+                f.process(RX, command(c), ADDR, 0.0)
+        return fates
+
+    assert first_transmissions(0) == first_transmissions(2)
+
+
+def test_step_counters_are_bounded() -> None:
+    f = injector(1, loss=0.1)
+    for step in range(10_000):
+        f.process(RX, answer(step), ADDR, 0.0)
+    assert len(f._counts) <= 4096 + 1
 
 
 @pytest.mark.parametrize(

@@ -22,13 +22,17 @@ setpoints, which then act ``delay_s`` of simulated time after they were sent, as
 latency would make them (see ``sim_autopilot.runtime``).
 
 Randomness is counter-based, so that a run is reproducible: the draws for a datagram are a
-keyed hash (BLAKE2b, key from the injected generator) of its direction, its message id and
-how many datagrams with that id went that way before. Datagrams sent because of wall-clock
-timeouts (re-sent lockstep requests, the streams repeated while a lockstep run has not
-started) draw from a separate domain (``resend=True``). So extra heartbeats, re-sent requests
-or re-sent answers shift no other message's fault pattern: with the same seed a lockstep run
-with faults is repeatable unless a wall-clock timeout fires where it did not before (a command
-retry on a machine slower than the companion's 0.5 s command timeout).
+keyed hash (BLAKE2b, key from the injected generator) of its direction, its message id, its
+instance and how many datagrams of that id and instance went that way before. The instance
+is the step a TIMESYNC belongs to (its ``ts1``) and the ``confirmation`` count of a
+COMMAND_LONG; 0 for everything else. Datagrams sent because of wall-clock timeouts (re-sent
+lockstep requests, the streams repeated while a lockstep run has not started, the
+acknowledgement of a re-transmitted command) draw from a separate domain (``resend=True``).
+So extra heartbeats, re-sent requests, a second answer to a step (a slow client answering a
+re-sent request it crossed) or a command retry shift no other message's fault pattern: with the
+same seed a lockstep run with faults is repeatable unless a wall-clock timeout changes what
+happens in simulated time (a command retried after its acknowledgement was lost lands at a
+simulated time that depends on the machine's speed).
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ TX = 1  # emulator -> client
 DIRECTIONS = {RX: "rx", TX: "tx"}
 MSG_ID_TIMESYNC = 111
 MSG_ID_SET_ATTITUDE_TARGET = 82
+MSG_ID_COMMAND_LONG = 76
+_MAX_FAMILIES = 4096  # instance counters kept (a late answer to an older step is drawn anew)
 _MAX_PROBABILITY = 0.9  # above this nothing gets through and lockstep cannot progress
 
 Address = tuple[str, int]
@@ -98,6 +104,28 @@ def message_id(data: bytes) -> int:
     return -1
 
 
+def _payload(data: bytes) -> bytes:
+    """The payload of a v2 or v1 frame (v2's truncated trailing zeros not restored)."""
+    if data[:1] == b"\xfd" and len(data) >= 10:
+        return data[10 : 10 + data[1]]
+    if data[:1] == b"\xfe" and len(data) >= 6:
+        return data[6 : 6 + data[1]]
+    return b""
+
+
+def instance(data: bytes, msg_id: int) -> int:
+    """Which occurrence family a datagram belongs to for the fault draws: a TIMESYNC's ``ts1``
+    (the lockstep step it requests or answers), a COMMAND_LONG's ``confirmation`` (0 on the
+    first transmission, counting the retries), 0 for anything else."""
+    if msg_id == MSG_ID_TIMESYNC:
+        payload = _payload(data).ljust(16, b"\x00")
+        return int(struct.unpack_from("<q", payload, 8)[0])  # fields: tc1, ts1 (int64)
+    if msg_id == MSG_ID_COMMAND_LONG:
+        payload = _payload(data).ljust(33, b"\x00")
+        return payload[32]  # after param1..7, command, target_system, target_component
+    return 0
+
+
 def is_setpoint(data: bytes) -> bool:
     """True for a datagram starting with a SET_ATTITUDE_TARGET frame."""
     return message_id(data) == MSG_ID_SET_ATTITUDE_TARGET
@@ -139,18 +167,28 @@ class FaultInjector:
     def __init__(self, faults: LinkFaults, rng: np.random.Generator) -> None:
         self.faults = faults
         self._key = rng.bytes(32)
-        self._counts: dict[tuple[int, bool, int], int] = {}
+        self._counts: dict[tuple[int, bool, int, int], int] = {}
+        self._families: deque[tuple[int, bool, int, int]] = deque()
         self._held: dict[int, _Held | None] = {RX: None, TX: None}
         self._delayed: dict[int, deque[tuple[float, Datagram]]] = {RX: deque(), TX: deque()}
         self.stats = FaultStats()
 
-    def _draws(self, direction: int, resend: bool, msg_id: int) -> tuple[float, float, float]:
-        """Three uniforms in [0, 1) for the next datagram of (direction, domain, message id)."""
-        counter_key = (direction, resend, msg_id)
+    def _draws(
+        self, direction: int, resend: bool, msg_id: int, family: int
+    ) -> tuple[float, float, float]:
+        """Three uniforms in [0, 1) for the next datagram of (direction, domain, message id,
+        instance ``family``)."""
+        counter_key = (direction, resend, msg_id, family)
         n = self._counts.get(counter_key, 0)
         self._counts[counter_key] = n + 1
+        if family and n == 0:  # one counter per step: forget the oldest ones
+            self._families.append(counter_key)
+            if len(self._families) > _MAX_FAMILIES:
+                del self._counts[self._families.popleft()]
         digest = hashlib.blake2b(
-            struct.pack("<B?qQ", direction, resend, msg_id, n), key=self._key, digest_size=24
+            struct.pack("<B?qqQ", direction, resend, msg_id, family, n),
+            key=self._key,
+            digest_size=24,
         ).digest()
         a, b, c = struct.unpack("<QQQ", digest)
         scale = 2.0**-64
@@ -172,7 +210,8 @@ class FaultInjector:
         draws come from a domain of their own). ``deferrable``: it may be held or delayed."""
         f = self.faults
         name = DIRECTIONS[direction]
-        u_loss, u_dup, u_reorder = self._draws(direction, resend, message_id(data))
+        msg_id = message_id(data)
+        u_loss, u_dup, u_reorder = self._draws(direction, resend, msg_id, instance(data, msg_id))
         if u_loss < f.loss:
             self.stats.dropped[name] += 1
             return []

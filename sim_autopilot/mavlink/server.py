@@ -540,12 +540,15 @@ class MavlinkServer:
             return
         self.commander.on_setpoint(self.t, setpoint)
 
-    def _ack(self, client: Client, command: int, result: Result) -> None:
+    def _ack(self, client: Client, command: int, result: Result, retry: bool = False) -> None:
+        """Acknowledge ``command`` to its sender; ``retry``: it answers a re-transmission (a
+        wall-clock retry: link faults draw its fate from their re-send domain)."""
         self.transport.send(
             M.MAVLink_command_ack_message(
                 command, int(result), 0, 0, client.system, client.component
             ),
             to=client.address,
+            resend=retry,
         )
 
     def _on_command(self, client: Client, msg: mavlink.MAVLink_message) -> None:
@@ -561,7 +564,7 @@ class MavlinkServer:
         frame = int(msg.frame) if msg.get_type() == "COMMAND_INT" else None
         result = self._execute(client, cmd, params, frame)
         self.flush_events()  # before the ACK: a client that returns on the ACK has the text
-        self._ack(client, cmd, result)
+        self._ack(client, cmd, result, retry=int(getattr(msg, "confirmation", 0)) > 0)
 
     def _execute(self, client: Client, cmd: int, p: list[float], frame: int | None) -> Result:
         c, est, t = self.commander, self.estimated(), self.t
