@@ -531,11 +531,13 @@ class Selector:
         return cand
 
     def practical(self, cand: Candidate) -> bool:
-        """The practical-significance gate (:class:`~.catalog.Gates`): the validation gain
-        reaches ``practical_gain``, or the fitted parameters change the prediction of one of its
-        channels by ``practical_floor`` noise floors (RMS over all the logs held); a cause with
-        timing parameters must in any case move one of them by more than the commands' timing
-        resolution."""
+        """The practical-significance gate (:class:`~.catalog.Gates`), in the issue's words: a
+        finding raises its channel's validation fit by ``practical_gain`` %-points, or moves a
+        parameter by more than its resolution. A timing parameter's resolution is the commands'
+        timing resolution, and a cause with timing parameters must move one of them by more
+        than it in any case; any other parameter's resolution is the change that moves the
+        prediction of one of its channels by ``practical_floor`` noise floors (RMS over all
+        the logs held)."""
         by_key = {ps.key: ps for ps in CATALOG[cand.cause].all_params}
         res = self.prob.timing_resolution
         devs = [
@@ -543,11 +545,12 @@ class Selector:
             for k in self._ci_keys(cand.cause)
             if k in by_key and by_key[k].timing
         ]
-        if devs and max(devs) <= res:  # no timing parameter moved by more than the resolution
+        if devs:
             cand.ci_detail["timing change / timing resolution"] = (max(devs), res)
-            return False
+            if max(devs) <= res:
+                return False
         gain = cand.gain.gain if cand.gain is not None else 0.0
-        if gain >= self.gates.practical_gain:
+        if gain >= self.gates.practical_gain or devs:
             return True
         chans = self._primary(cand.cause)
         moved = self.prediction_change(cand.base.P, cand.fit.P, chans)
