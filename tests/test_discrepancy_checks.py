@@ -8,7 +8,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sysid.discrepancy.catalog import GATES
 from sysid.discrepancy.checks import check_channel
+from sysid.discrepancy.selection import practically_significant
 
 H = 0.1  # [s] acceleration window
 NOISE = 0.01  # [m/s] velocity noise
@@ -62,3 +64,22 @@ def test_a_gain_error_in_closed_loop_fails_the_input_test() -> None:
     chk = check_channel("acc_x", y, e, u, NOISE * np.sqrt(2.0) / H, H, {}, practical_floor=0.5)
     assert not chk.uncorrelated, chk
     assert any("input" in s for s in chk.signature), chk.signature
+
+
+def _never() -> float:
+    raise AssertionError("the effect size is not needed here")
+
+
+def test_the_practical_gate_takes_a_gain_or_a_move_beyond_the_resolution() -> None:
+    """Known answers of the practical gate (issue 13's wording): 1 %-point of gain, or a
+    parameter moved by more than its resolution (a timing one: the timing resolution, 3 ms
+    here; any other: half a noise floor of the prediction)."""
+    g = GATES
+    # a timing cause: its move decides, whatever the gain
+    assert practically_significant(0.2, 0.010, 0.003, _never, g)  # 10 ms lag, 0.2 %-points
+    assert not practically_significant(5.0, 0.002, 0.003, _never, g)  # inside the resolution
+    assert not practically_significant(5.0, 0.003, 0.003, _never, g)
+    # any other cause: the gain, or else the prediction moved by half a noise floor
+    assert practically_significant(1.0, None, 0.003, _never, g)
+    assert practically_significant(0.3, None, 0.003, lambda: 0.5, g)
+    assert not practically_significant(0.99, None, 0.003, lambda: 0.49, g)

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,6 +141,29 @@ class Selection:
     screened_out: dict[str, str]
     base_refit: dict[str, FitResult]
     log: list[str]
+
+
+def practically_significant(
+    gain: float,
+    timing_change: float | None,
+    timing_resolution: float,
+    effect_ratio: Callable[[], float],
+    gates: Gates,
+) -> bool:
+    """The practical-significance gate, in the issue's words: a finding raises its channel's
+    validation fit by ``gates.practical_gain`` %-points, or moves a parameter by more than its
+    resolution.
+
+    ``gain`` [%-points]; ``timing_change`` [s]: the largest move of the cause's timing
+    parameters (None when it has none), whose resolution is the commands'
+    ``timing_resolution`` [s] and which must exceed it in any case (a constant timing offset
+    of a log looks like a delay); ``effect_ratio``: how many noise floors the fitted
+    parameters move the prediction of the cause's channels (called only when needed: it
+    replays every log). Any other parameter's resolution is the change that moves the
+    prediction by ``gates.practical_floor`` noise floors."""
+    if timing_change is not None:
+        return timing_change > timing_resolution
+    return gain >= gates.practical_gain or effect_ratio() >= gates.practical_floor
 
 
 class Selector:
@@ -531,13 +554,8 @@ class Selector:
         return cand
 
     def practical(self, cand: Candidate) -> bool:
-        """The practical-significance gate (:class:`~.catalog.Gates`), in the issue's words: a
-        finding raises its channel's validation fit by ``practical_gain`` %-points, or moves a
-        parameter by more than its resolution. A timing parameter's resolution is the commands'
-        timing resolution, and a cause with timing parameters must move one of them by more
-        than it in any case; any other parameter's resolution is the change that moves the
-        prediction of one of its channels by ``practical_floor`` noise floors (RMS over all
-        the logs held)."""
+        """The practical-significance gate (:func:`practically_significant`) of ``cand``;
+        its figures go to ``cand.ci_detail``."""
         by_key = {ps.key: ps for ps in CATALOG[cand.cause].all_params}
         res = self.prob.timing_resolution
         devs = [
@@ -545,19 +563,20 @@ class Selector:
             for k in self._ci_keys(cand.cause)
             if k in by_key and by_key[k].timing
         ]
-        if devs:
-            cand.ci_detail["timing change / timing resolution"] = (max(devs), res)
-            if max(devs) <= res:
-                return False
+        timing_change = max(devs) if devs else None
+        if timing_change is not None:
+            cand.ci_detail["timing change / timing resolution"] = (timing_change, res)
+
+        def effect_ratio() -> float:
+            chans = self._primary(cand.cause)
+            moved = self.prediction_change(cand.base.P, cand.fit.P, chans)
+            floors = np.array([self.prob.floors.get(c, np.nan) for c in chans])
+            ratio = float(np.nanmax(moved / floors)) if np.isfinite(floors).any() else math.inf
+            cand.ci_detail["effect / noise floor"] = (ratio, self.gates.practical_floor)
+            return ratio
+
         gain = cand.gain.gain if cand.gain is not None else 0.0
-        if gain >= self.gates.practical_gain or devs:
-            return True
-        chans = self._primary(cand.cause)
-        moved = self.prediction_change(cand.base.P, cand.fit.P, chans)
-        floors = np.array([self.prob.floors.get(c, np.nan) for c in chans])
-        ratio = float(np.nanmax(moved / floors)) if np.isfinite(floors).any() else math.inf
-        cand.ci_detail["effect / noise floor"] = (ratio, self.gates.practical_floor)
-        return ratio >= self.gates.practical_floor
+        return practically_significant(gain, timing_change, res, effect_ratio, self.gates)
 
     def prediction_change(
         self, P0: Mapping[str, float], P1: Mapping[str, float], channels: Sequence[str]
