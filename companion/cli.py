@@ -45,12 +45,19 @@ from companion.modes import campaign as campaign_mode
 from companion.modes import px4_bank as px4_bank_mode
 from companion.modes.arguments import add_vehicle_file_argument
 from companion.modes.demo import DemoOptions, run_demo
-from companion.modes.explore import DEFAULT_THRESHOLD, STRATEGIES, ExploreOptions, run_explore
+from companion.modes.explore import (
+    DEFAULT_MIN_BATCH_COVERAGE,
+    DEFAULT_THRESHOLD,
+    STRATEGIES,
+    ExploreOptions,
+    run_explore,
+)
 from companion.modes.fly import CONTROLLERS, PATHS, FlyOptions, run_fly
 from companion.modes.reproduce import TABLES, reproduce
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import DEFAULT_MASSES, ROUTINES, SysidOptions, run_sysid
 from companion.modes.train import (
+    DEFAULT_KERNEL_NAME,
     DEFAULT_UNCERTAINTY,
     KERNELS,
     UNCERTAINTIES,
@@ -278,6 +285,15 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
         default=2,
         help="active: stop when the threshold holds on this many consecutive retrains (2)",
     )
+    p.add_argument(
+        "--min-batch-coverage",
+        type=float,
+        default=DEFAULT_MIN_BATCH_COVERAGE,
+        metavar="F",
+        help="active: a retrain counts only if the map before it held this fraction of the "
+        "batch flown since within its 2 sigma, per output (default %(default)s; 0: the "
+        "thesis' rule)",
+    )
     p.add_argument("--n-initial", type=int, default=10, help="active: initial points (10)")
     p.add_argument("--points", type=int, default=10, help="active: points per iteration (10)")
     p.add_argument("--radius", type=float, default=2.0, help="active: suppression radius [m]")
@@ -294,7 +310,7 @@ def _explore_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--margin", type=float, default=1.0, help="waypoints stay this far inside the field [m]"
     )
-    p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
+    p.add_argument("--kernel", choices=tuple(KERNELS), default=DEFAULT_KERNEL_NAME)
     _uncertainty_option(p)
     p.add_argument(
         "--combine",
@@ -324,7 +340,7 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data", type=Path, nargs="+", required=True, metavar="LOG", help="MCAP or CSV logs"
     )
-    p.add_argument("--kernel", choices=tuple(KERNELS), default="se")
+    p.add_argument("--kernel", choices=tuple(KERNELS), default=DEFAULT_KERNEL_NAME)
     p.add_argument(
         "--exact", action="store_true", help="also train the full GP on the same data (compare)"
     )
@@ -347,8 +363,8 @@ def _uncertainty_option(p: argparse.ArgumentParser) -> None:
         "--uncertainty",
         choices=UNCERTAINTIES,
         default=DEFAULT_UNCERTAINTY,
-        help="scaled: latent variance scaled on held-out samples (default); correlated: noise "
-        "inflated for the samples' lag-1 correlation, held-out coverage checked only",
+        help="correlated: noise inflated for the samples' lag-1 correlation, held-out "
+        "coverage checked only (default); scaled: latent variance scaled on held-out samples",
     )
 
 
@@ -427,6 +443,7 @@ def _explore(args: argparse.Namespace) -> dict[str, Any]:
             threshold=args.threshold,
             max_iterations=args.max_iterations,
             confirm=args.confirm,
+            min_batch_coverage=args.min_batch_coverage,
             n_initial=args.n_initial,
             n_points=args.points,
             radius=args.radius,

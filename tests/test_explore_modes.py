@@ -15,7 +15,15 @@ import pytest
 from companion.config import load_vehicle
 from companion.gp.model import GPMap
 from companion.modes import train as tr
-from companion.modes.explore import ExploreError, ExploreOptions, LogCollector
+from companion.gp.calibration import Calibration
+from companion.gp.disturbance import DisturbanceSamples
+from companion.modes.explore import (
+    ExploreError,
+    ExploreOptions,
+    LogCollector,
+    next_batch_coverage,
+    trusts_its_variance,
+)
 from companion.modes.session import SessionOptions
 from companion.state import VehicleState
 from companion.telemetry.mcap_reader import RecordedMessage, Recording, read_recording
@@ -292,9 +300,38 @@ def test_eval_grid_matches_the_truth_raster() -> None:
         ({"threshold": -1.0}, "threshold"),
         ({"max_iterations": 0}, "max_iterations"),
         ({"uncertainty": "sometimes"}, "uncertainty"),
+        ({"min_batch_coverage": 1.5}, r"min_batch_coverage = 1\.5.*\[0, 1\]"),
     ],
 )
 def test_explore_options_are_checked(change: dict[str, Any], match: str) -> None:
     session = SessionOptions(vehicle=VEH, zenoh=False)
     with pytest.raises(ExploreError, match=match):
         ExploreOptions(session=session, **change)
+
+
+class _ConstantMap:
+    """A map predicting 0 with latent variance 0.03 everywhere (m/s^2, (m/s^2)^2)."""
+
+    def predict(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros((len(xy), 2)), np.full((len(xy), 2), 0.03)
+
+
+def test_the_next_batch_is_judged_by_the_map_before_it() -> None:
+    """Known answer: band 2 sqrt(0.03 + 0.01) = 0.4 m/s^2. Of the 4 new samples (the first 2
+    were the map's own), d_vx 0.1 / 0.39 / 0.41 / -0.5 -> 2 of 4 inside; d_vy all 0 -> 4."""
+    cal = Calibration(np.array([0.01, 0.01]), np.ones(2), np.ones(2), np.ones(2), 5)
+    last = tr.FittedMap(_ConstantMap(), None, None, cal)  # type: ignore[arg-type]
+    d = np.array([[9.0, 9.0], [9.0, 9.0], [0.1, 0], [0.39, 0], [0.41, 0], [-0.5, 0]])
+    s = DisturbanceSamples(np.arange(6.0), np.zeros((6, 2)), d)
+    assert next_batch_coverage(last, 2, s) == pytest.approx([0.5, 1.0])
+    assert next_batch_coverage(last, 6, s) is None  # nothing new
+    assert next_batch_coverage(tr.FittedMap(_ConstantMap(), None, None), 2, s) is None  # type: ignore[arg-type]
+
+
+def test_a_map_is_trusted_only_after_it_foresaw_a_batch() -> None:
+    first = {"max_unc_2sigma": 0.5}  # the first retrain: no batch to check
+    assert not trusts_its_variance(first, 0.9)
+    assert trusts_its_variance(first, 0.0)  # the thesis' rule
+    entry = {"next_batch_coverage_2sigma": {"d_vx": 0.97, "d_vy": 0.89}}
+    assert not trusts_its_variance(entry, 0.9)  # one output missed
+    assert trusts_its_variance(entry, 0.89)

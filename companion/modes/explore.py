@@ -13,11 +13,16 @@ OFFBOARD with the position PID, explore, hover, land. Strategies (thesis Table 2
   position (:func:`companion.explore.plan_iteration`: the 10 most uncertain grid points, 2 m
   suppression radius, TSP order), fly them; stop when the largest 2 sigma on the grid is below
   ``threshold`` (default :data:`DEFAULT_THRESHOLD` = 1.0 m/s^2, the thesis' value for the
-  x-fan field; it used 1.5 m/s^2 for crossing fans) on ``confirm`` (2) consecutive retrains,
-  or after ``max_iterations`` batches. The confirmation guards against stopping on an early
-  map that is overconfident because its hyperparameters were fitted to too few points (seen
-  here: after the initial batch alone the crossing-fan map claimed 2 sigma < 1.5 with an MSE
-  of 0.3). An
+  x-fan field; it used 1.5 m/s^2 for crossing fans) on ``confirm`` (2) consecutive retrains
+  whose map may be trusted, or after ``max_iterations`` batches. A retrain is trusted when
+  the map before it foresaw the batch just flown (:func:`next_batch_coverage`: at least
+  ``min_batch_coverage``, 90 %, of the new samples of each output within its 2-sigma band;
+  the first retrain has no batch to check). Both guard against stopping on an early map
+  that is overconfident because it was fitted to too few points (seen here: after the
+  initial batch alone the crossing-fan SE map claimed 2 sigma < 1.5 with an MSE of 0.3; the
+  Matern map with the correlated noise claimed 2 sigma < 1 after two batches with an MSE of
+  0.104, and had held only 88 % of the second batch's d_vy). ``min_batch_coverage`` 0 is
+  the thesis' rule. An
   *iteration* is one flown batch of points (the initial points are iteration 1); the final
   map is trained on all of them, with the thesis' batch size ``10 x iterations``.
 
@@ -75,8 +80,9 @@ from companion.explore.active import (
 from companion.flight import mission
 from companion.flight.loop import FlightError, FlightLoop
 from companion.flight.testbed import THESIS_PATH_ALTITUDE_M
+from companion.gp.calibration import coverage
 from companion.gp.disturbance import DisturbanceSamples
-from companion.gp.model import GPMap, Kernel
+from companion.gp.model import OUTPUTS, GPMap, Kernel
 from companion.model.quadrotor import NominalModel
 from companion.modes import train as tr
 from companion.modes.session import Session, SessionOptions
@@ -96,6 +102,13 @@ T = TypeVar("T")
 STRATEGIES: Final = ("active", "structured", "lemniscate")
 DEFAULT_THRESHOLD: Final = 1.0
 """Stop active learning when the largest 2 sigma on the grid is below this [m/s^2]."""
+DEFAULT_MIN_BATCH_COVERAGE: Final = 0.90
+"""A map's variance stops the exploration only when the map before it held this fraction of
+the next batch's samples of each output within its 2-sigma band (Gaussian: 0.9545; a batch of
+about 130 samples correlated at 0.65-0.75 between neighbours is worth about 25 independent
+ones, whose coverage spreads by about 4 %). Early maps, fitted to few points, are
+overconfident: the first Matern maps with the correlated noise claimed a largest 2 sigma
+below 1 m/s^2 after 2 iterations with an MSE of 0.104 on the crossing fans."""
 LOCKSTEP_TIMEOUT_S: Final = 300.0
 """Wall seconds the bundled emulator waits for an answer (covers training between steps)."""
 RAMP_S: Final = 1.0
@@ -122,6 +135,7 @@ class ExploreOptions:
     threshold: float = DEFAULT_THRESHOLD
     max_iterations: int = 8
     confirm: int = 2
+    min_batch_coverage: float = DEFAULT_MIN_BATCH_COVERAGE
     n_initial: int = 10
     n_points: int = 10
     radius: float = 2.0
@@ -148,6 +162,10 @@ class ExploreOptions:
                 f"strategy = {self.strategy!r}: allowed values are {list(STRATEGIES)}"
             )
         tr.check_uncertainty(self.uncertainty, ExploreError)
+        if not 0.0 <= self.min_batch_coverage <= 1.0:
+            raise ExploreError(
+                f"min_batch_coverage = {self.min_batch_coverage!r}: allowed range is [0, 1]"
+            )
         if self.max_iterations < 1 or self.n_initial < 1 or self.confirm < 1:
             raise ExploreError(
                 f"max_iterations = {self.max_iterations!r}, n_initial = {self.n_initial!r}, "
@@ -360,6 +378,32 @@ def _session_options(opts: ExploreOptions) -> SessionOptions:
     return s
 
 
+def next_batch_coverage(
+    last: tr.FittedMap, n_last: int, samples: DisturbanceSamples
+) -> FloatArray | None:
+    """How well the last map foresaw the batch flown since: the fraction (2,) per output of
+    the new samples (``samples`` after the first ``n_last``, the ones it was trained on) that
+    lie within its 2-sigma band of a new measurement (latent variance plus the samples'
+    noise). Held out by construction, and at the places the map was least sure of. None
+    without a calibrated noise or new samples."""
+    if last.calibration is None or len(samples.xy) <= n_last:
+        return None
+    mean, var = last.gp.predict(samples.xy[n_last:])
+    return coverage(samples.d[n_last:] - mean, var + last.calibration.noise)
+
+
+def trusts_its_variance(entry: dict[str, Any], min_batch_coverage: float) -> bool:
+    """Whether a retrain's map may stop the exploration on its own variance: the map before it
+    foresaw the batch just flown within its 2-sigma band on at least ``min_batch_coverage``
+    of the samples of each output (``entry["next_batch_coverage_2sigma"]``). With 0 every
+    retrain counts (the thesis' rule); the first one, with no batch to check, counts only
+    then."""
+    if min_batch_coverage <= 0.0:
+        return True
+    batch = entry.get("next_batch_coverage_2sigma")
+    return batch is not None and min(batch.values()) >= min_batch_coverage
+
+
 def _truth_file(opts: ExploreOptions) -> Path | None:
     if opts.truth_wind is not None:
         return opts.truth_wind
@@ -385,6 +429,7 @@ def explore(opts: ExploreOptions) -> ExploreRun:
     train_total = 0.0
     fitted: tr.FittedMap | None = None
     samples: DisturbanceSamples | None = None
+    previous: tuple[tr.FittedMap, int] | None = None  # the last map and its sample count
 
     with Session(sess_opts) as session:
         loop = session.loop
@@ -421,6 +466,7 @@ def explore(opts: ExploreOptions) -> ExploreRun:
             loop.event(f"explore: batch {k} flown ({len(flown)} points)")
 
         def retrain(iterations: int | None) -> tuple[tr.FittedMap, DisturbanceSamples]:
+            nonlocal previous
             t_now = flyer.t
             recording = collector.snapshot()
 
@@ -434,6 +480,8 @@ def explore(opts: ExploreOptions) -> ExploreRun:
                 return fitted, s
 
             f, s = flyer.while_hovering(work)
+            batch_cov = None if previous is None else next_batch_coverage(*previous, s)
+            previous = (f, len(s))
             mean, var = f.gp.predict(grid.points)
             loop.sink.gp(flyer.t, grid.points, mean, var)
             m = tr.map_metrics(mean, var, truth)
@@ -449,9 +497,16 @@ def explore(opts: ExploreOptions) -> ExploreRun:
                 "max_unc_2sigma": m["max_unc_2sigma"],
                 "mean_unc_2sigma": m["mean_unc_2sigma"],
             }
+            cal = f.calibration_summary()
+            if cal["calibrated"]:
+                entry["heldout_coverage_2sigma_raw"] = cal["heldout_coverage_2sigma_raw"]
+            if batch_cov is not None:
+                entry["next_batch_coverage_2sigma"] = dict(
+                    zip(OUTPUTS, batch_cov.tolist(), strict=True)
+                )
             if "mse" in m:
                 entry["mse"] = m["mse"]
-                entry["coverage_2sigma"] = m["coverage_2sigma"]["both"]
+                entry["coverage_2sigma"] = m["coverage_2sigma"]
             history.append(entry)
             return f, s
 
@@ -476,7 +531,8 @@ def explore(opts: ExploreOptions) -> ExploreRun:
                 bar.set_postfix(max2s=f"{history[-1]['max_unc_2sigma']:.2f}")
                 plan = plan_iteration(fitted.gp, flyer.at, cfg)
                 history[-1]["plan_max_unc"] = plan.max_two_sigma  # combined as ``combine``
-                below = below + 1 if plan.done else 0
+                trusted = trusts_its_variance(history[-1], opts.min_batch_coverage)
+                below = below + 1 if plan.done and trusted else 0
                 if below >= opts.confirm:
                     converged = True
                     break

@@ -76,13 +76,16 @@ UNCERTAINTIES: Final = ("scaled", "correlated")
 """How the map's variance is made honest (:func:`fit_map`): a latent variance scale fitted on
 held-out samples, or a noise inflated for the samples' correlation (checked on held-out
 samples)."""
-DEFAULT_KERNEL: Final[Kernel] = "rbf"
-DEFAULT_UNCERTAINTY: Final[Uncertainty] = "scaled"
-"""The map's defaults: the thesis' SE kernel with the latent variance scaled on held-out samples.
-Matern 1.5 with the correlated noise covers the true field better on an 8-iteration log, but
-as the active learning's map it meets the stopping threshold after 2-3 iterations (crossing
-fans: 73 s of exploration, MSE 0.113, coverage 85 / 93 %; README, "Correlated samples,
-measured"), so it is opt-in."""
+DEFAULT_KERNEL_NAME: Final = "matern15"
+DEFAULT_KERNEL: Final[Kernel] = "matern15"  # KERNELS[DEFAULT_KERNEL_NAME]
+DEFAULT_UNCERTAINTY: Final[Uncertainty] = "correlated"
+"""The map's defaults: Matern 1.5 with the noise inflated for the samples' correlation (no
+variance scale fitted; the held-out coverage is a check). The thesis' SE kernel with a latent
+variance scaled on held-out samples (``--kernel se --uncertainty scaled``) covers the true
+field at 83-88 % on the crossing fans' d_vy: too smooth for the jets' edges (README,
+"Correlated samples, measured"). The correlated Matern maps are overconfident early, so the
+active learning trusts a map's variance only once it foresaw a flown batch
+(:func:`companion.modes.explore.trusts_its_variance`)."""
 SEGMENT_START_TRIM_S: Final = 0.5
 """Dropped after the first OFFBOARD state of a segment [s] (switch transient)."""
 SEGMENT_END_TRIM_S: Final = 1.0
@@ -479,7 +482,7 @@ class TrainOptions:
     vehicle: VehicleParams
     data: tuple[Path, ...]
     model: Path
-    kernel: str = "se"  # the CLI name of DEFAULT_KERNEL
+    kernel: str = DEFAULT_KERNEL_NAME
     exact: bool = False
     truth_wind: Path | None = None
     out: Path | None = None
