@@ -239,6 +239,11 @@ def stage_wind_map(out: Path, opts: DemoOptions, vehicle: Path, target: Target) 
     mse = summary.get("mse")
     if mse is not None:
         rows += f"\n| mse (vs the true field) | {_fmt(mse)} |"
+        cov = summary["coverage_2sigma"]
+        rows += (
+            "\n| true field within 2 sigma, d_vx / d_vy (goal 93-97 %) | "
+            f"{100 * cov['d_vx']:.1f} / {100 * cov['d_vy']:.1f} % |"
+        )
     figures = sorted(p.name for p in folder.glob("*.png"))
     pics = "\n".join(f"![{name}](2-wind-map/{name})" for name in figures)
     if px4:
