@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from companion.config import load_vehicle
-from companion.gp.model import GPMap
-from companion.modes import train as tr
 from companion.gp.calibration import Calibration
 from companion.gp.disturbance import DisturbanceSamples
+from companion.gp.model import GPMap
+from companion.modes import train as tr
 from companion.modes.explore import (
     ExploreError,
     ExploreOptions,
