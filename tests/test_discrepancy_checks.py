@@ -70,16 +70,16 @@ def _never() -> float:
     raise AssertionError("the effect size is not needed here")
 
 
-def test_the_practical_gate_takes_a_gain_or_a_move_beyond_the_resolution() -> None:
-    """Known answers of the practical gate (issue 13's wording): 1 %-point of gain, or a
-    parameter moved by more than its resolution (a timing one: the timing resolution, 3 ms
-    here; any other: half a noise floor of the prediction)."""
+def test_the_practical_gate_takes_a_gain_or_an_effect_and_a_timing_move() -> None:
+    """Known answers of the practical gate: 1 %-point of gain, or the prediction moved by half
+    a noise floor; a timing cause must in any case move by more than the timing resolution
+    (3 ms here), and that move alone is not enough."""
     g = GATES
-    # a timing cause: its move decides, whatever the gain
-    assert practically_significant(0.2, 0.010, 0.003, _never, g)  # 10 ms lag, 0.2 %-points
     assert not practically_significant(5.0, 0.002, 0.003, _never, g)  # inside the resolution
     assert not practically_significant(5.0, 0.003, 0.003, _never, g)
-    # any other cause: the gain, or else the prediction moved by half a noise floor
+    assert practically_significant(1.0, 0.010, 0.003, _never, g)
+    assert not practically_significant(0.99, 0.010, 0.003, lambda: 0.46, g)  # RotorPy seed 2
+    assert practically_significant(0.3, 0.010, 0.003, lambda: 0.5, g)
     assert practically_significant(1.0, None, 0.003, _never, g)
     assert practically_significant(0.3, None, 0.003, lambda: 0.5, g)
     assert not practically_significant(0.99, None, 0.003, lambda: 0.49, g)

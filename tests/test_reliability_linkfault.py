@@ -33,13 +33,21 @@ def test_pid_flies_over_a_lossy_link(tmp_path: Path, path: str) -> None:
 
 
 def test_same_seeds_same_faulty_flight(tmp_path: Path) -> None:
+    """Sample by sample from the first time both recordings hold. Before the lockstep run
+    starts, the emulator repeats its streams on the wall clock (``RESEND_S``), so whether the
+    companion also hears the t = 0 sample depends on the machine (a CI rehearsal on
+    2026-12-24: one recording began at t = 0, the other at t = 0.02 s)."""
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     for record in (a, b):
         flight = fly_with_faults(tmp_path, "square", 0.2, 0.05, 0.05, 30.0, 5, record=record)
         assert flight.ok, flight.error
     ra, rb = read_recording(a), read_recording(b)
     for topic in ("/state", "/setpoint"):
-        da = [(m.log_time_ns, m.data) for m in ra.topic(topic)]
-        db = [(m.log_time_ns, m.data) for m in rb.topic(topic)]
+        da = {m.log_time_ns: m.data for m in ra.topic(topic)}
+        db = {m.log_time_ns: m.data for m in rb.topic(topic)}
+        start = max(min(da), min(db))
+        assert start <= 20_000_000, f"{topic}: the recordings start {start} ns apart"
+        da = {t: d for t, d in da.items() if t >= start}
+        db = {t: d for t, d in db.items() if t >= start}
         assert len(da) > 500
         assert da == db, topic

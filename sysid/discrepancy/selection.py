@@ -150,19 +150,16 @@ def practically_significant(
     effect_ratio: Callable[[], float],
     gates: Gates,
 ) -> bool:
-    """The practical-significance gate, in the issue's words: a finding raises its channel's
-    validation fit by ``gates.practical_gain`` %-points, or moves a parameter by more than its
-    resolution.
-
-    ``gain`` [%-points]; ``timing_change`` [s]: the largest move of the cause's timing
-    parameters (None when it has none), whose resolution is the commands'
-    ``timing_resolution`` [s] and which must exceed it in any case (a constant timing offset
-    of a log looks like a delay); ``effect_ratio``: how many noise floors the fitted
-    parameters move the prediction of the cause's channels (called only when needed: it
-    replays every log). Any other parameter's resolution is the change that moves the
-    prediction by ``gates.practical_floor`` noise floors."""
-    if timing_change is not None:
-        return timing_change > timing_resolution
+    """The practical-significance gate: a finding raises its channel's validation fit by
+    ``gates.practical_gain`` %-points, or its fitted parameters move the prediction of one of
+    its channels by ``gates.practical_floor`` noise floors (``effect_ratio``, called only when
+    needed: it replays every log). A cause with timing parameters must also move one of them
+    by more than the commands' ``timing_resolution`` [s] (``timing_change`` [s]: their
+    largest move, None when it has none): a constant timing offset of a log looks like a
+    delay. A timing move alone is not enough (README: with it, a 15 s clean RotorPy control
+    named ``thrust_lag``)."""
+    if timing_change is not None and timing_change <= timing_resolution:
+        return False
     return gain >= gates.practical_gain or effect_ratio() >= gates.practical_floor
 
 
