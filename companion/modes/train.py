@@ -76,8 +76,8 @@ UNCERTAINTIES: Final = ("scaled", "correlated")
 """How the map's variance is made honest (:func:`fit_map`): a latent variance scale fitted on
 held-out samples, or a noise inflated for the samples' correlation (checked on held-out
 samples)."""
-DEFAULT_KERNEL_NAME: Final = "matern15"
-DEFAULT_KERNEL: Final[Kernel] = "matern15"  # KERNELS[DEFAULT_KERNEL_NAME]
+DEFAULT_KERNEL: Final[Kernel] = "matern15"
+DEFAULT_KERNEL_NAME: Final = next(name for name, k in KERNELS.items() if k == DEFAULT_KERNEL)
 DEFAULT_UNCERTAINTY: Final[Uncertainty] = "correlated"
 """The map's defaults: Matern 1.5 with the noise inflated for the samples' correlation (no
 variance scale fitted; the held-out coverage is a check). The thesis' SE kernel with a latent

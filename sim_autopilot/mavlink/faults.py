@@ -92,25 +92,23 @@ class LinkFaults:
         return bool(self.loss or self.duplicate or self.reorder or self.delay_s)
 
 
+def _frame(data: bytes) -> tuple[int, bytes]:
+    """The message id and payload of a datagram starting with a v2 or v1 frame (v2's truncated
+    trailing zeros not restored), or (-1, b"") for anything else. Only a peek at the header:
+    the frame is not checked."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | (data[8] << 8) | (data[9] << 16), data[10 : 10 + data[1]]
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5], data[6 : 6 + data[1]]
+    return -1, b""
+
+
 def message_id(data: bytes) -> int:
     """The MAVLink message id a datagram starts with (v2 or v1 frame), or -1 for anything else.
 
     Only a peek at the header: the frame is not checked.
     """
-    if len(data) >= 10 and data[0] == 0xFD:
-        return data[7] | (data[8] << 8) | (data[9] << 16)
-    if len(data) >= 6 and data[0] == 0xFE:
-        return data[5]
-    return -1
-
-
-def _payload(data: bytes) -> bytes:
-    """The payload of a v2 or v1 frame (v2's truncated trailing zeros not restored)."""
-    if data[:1] == b"\xfd" and len(data) >= 10:
-        return data[10 : 10 + data[1]]
-    if data[:1] == b"\xfe" and len(data) >= 6:
-        return data[6 : 6 + data[1]]
-    return b""
+    return _frame(data)[0]
 
 
 def instance(data: bytes, msg_id: int) -> int:
@@ -118,10 +116,10 @@ def instance(data: bytes, msg_id: int) -> int:
     (the lockstep step it requests or answers), a COMMAND_LONG's ``confirmation`` (0 on the
     first transmission, counting the retries), 0 for anything else."""
     if msg_id == MSG_ID_TIMESYNC:
-        payload = _payload(data).ljust(16, b"\x00")
+        payload = _frame(data)[1].ljust(16, b"\x00")
         return int(struct.unpack_from("<q", payload, 8)[0])  # fields: tc1, ts1 (int64)
     if msg_id == MSG_ID_COMMAND_LONG:
-        payload = _payload(data).ljust(33, b"\x00")
+        payload = _frame(data)[1].ljust(33, b"\x00")
         return payload[32]  # after param1..7, command, target_system, target_component
     return 0
 
