@@ -11,8 +11,8 @@
     companion reproduce table-1-1|table-1-3|table-2-1|table-2-2|table-2-3|table-3-2|all
     companion --config-dir DIR MODE ...   # default config files from DIR (or $WINDNAV_CONFIG_DIR)
     companion campaign --laps N --wind W.toml [--gp gp.npz] [--constraints chance|ellipsoid]
-                       [--delta D] [--vehicle V.toml] [--workers K] [--ray-address ADDR]
-                       [--seed S] --json OUT
+                       [--delta D] [--vehicle V.toml] [--mpcc MPCC.toml] [--workers K]
+                       [--ray-address ADDR] [--seed S] --json OUT
 
 Without ``--connect`` the companion starts the bundled emulator in lockstep on a free port and
 stops it at the end; with ``--connect udpout://HOST:PORT`` (or ``udpin://HOST:PORT``) it flies

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from companion.cli import main
+from companion.config import ConfigError, load
 from companion.embedded import wind_file
 from companion.flight import mission
 from companion.gp.model import GPMap
@@ -23,6 +24,7 @@ from companion.modes.campaign import (
     PER_LAP_KEYS,
     CampaignError,
     CampaignOptions,
+    LapFiles,
     lap_seeds,
     lap_session,
     summarise,
@@ -34,6 +36,7 @@ from companion.mpcc.ocp import gp_params
 from tests.gp_maps import small_map
 from tests.paths import VEHICLE
 from tests.procs import sigint_default
+from windnav_config import config_path
 
 WIND = wind_file("fan_x")
 
@@ -116,12 +119,24 @@ def test_summarise_counts_entries_and_rates() -> None:
         ("delta", 0.5, "--delta"),
         ("constraints", "box", "--constraints"),
         ("gp", Path("/nonexistent/gp.npz"), "--gp"),
+        ("mpcc", Path("/nonexistent/mpcc.toml"), "--mpcc"),
     ],
 )
 def test_options_out_of_range_name_the_flag(field: str, value: Any, match: str) -> None:
     kw: dict[str, Any] = {"laps": 2, "wind": WIND, "vehicle": VEHICLE, field: value}
     with pytest.raises(CampaignError, match=match):
         CampaignOptions(**kw)
+
+
+def test_mpcc_settings_are_checked_up_front_and_travel_as_bytes(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("disturbance_tau_s = -1.0\n")
+    with pytest.raises(ConfigError, match=r"bad\.toml.*disturbance_tau_s"):
+        CampaignOptions(laps=2, wind=WIND, vehicle=VEHICLE, mpcc=bad)
+    good = config_path("mpcc", "offset_free.toml")
+    files = LapFiles.of(CampaignOptions(laps=2, wind=WIND, vehicle=VEHICLE, mpcc=good))
+    assert files.mpcc == good.read_bytes() and files.gp is None
+    assert load(MpccConfig, good).disturbance_tau_s > 0
 
 
 def test_cli_refuses_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -6,6 +6,7 @@ except in the test marked ``slow`` that builds into a temporary cache.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path as FsPath
 from typing import Any
@@ -411,6 +412,28 @@ def test_gp_of_the_wind_improves_tracking(
         errors[label] = (float(np.sqrt(np.mean(d**2))), ctrl.predictions.rmse(ocp.N))
     assert errors["GP"][0] < 0.7 * errors["no GP"][0]
     assert errors["GP"][1] < 0.5 * errors["no GP"][1]
+
+
+def test_offset_free_estimate_finds_the_wind_and_tracks_like_its_map(
+    lemniscate: Lemniscate, model: NominalModel, config: MpccConfig, ocp: MpccOcp
+) -> None:
+    """Without a map, the offset-free correction learns a constant wind within a second or
+    two and cuts the contour and the 1 s prediction error as a map of that wind does."""
+    wind = constant_wind(1.5, -0.5)
+    errors = {}
+    for label, cfg in (
+        ("off", config),
+        ("on", dataclasses.replace(config, disturbance_tau_s=0.5)),
+    ):
+        ctrl = _controller(lemniscate, model, cfg, ocp)
+        res = simulate(ctrl, model, hover_state(lemniscate.position(0.0)), 160, wind=wind)
+        d = path_distance(lemniscate, res.X[20:, 0:3])
+        errors[label] = (float(np.sqrt(np.mean(d**2))), ctrl.predictions.rmse(ocp.N))
+        if label == "on":
+            assert ctrl.disturbance is not None
+            np.testing.assert_allclose(ctrl.disturbance.estimate, [1.5, -0.5], atol=0.05)
+    assert errors["on"][0] < 0.7 * errors["off"][0]
+    assert errors["on"][1] < 0.5 * errors["off"][1]
 
 
 def test_config_loads_strictly_from_toml(tmp_path: FsPath) -> None:

@@ -5,8 +5,8 @@ emulator in lockstep (take-off, lap round the obstacle at the origin, landing), 
 ``lap_seeds(seed, laps)[k]`` for lap ``k``. The laps run on Ray: a local Ray instance with
 ``workers`` CPUs by default, or the cluster at ``ray_address``. One actor per worker builds (or
 finds in its cache) the compiled solver once and flies the laps it is given; the files the
-laps need (vehicle, wind, GP map) travel as bytes, so a remote node needs only windnav
-installed.
+laps need (vehicle, wind, GP map, MPCC settings) travel as bytes, so a remote node needs only
+windnav installed.
 
 Results depend on the seed only, not on the number of workers or the machine's load: every
 lap has its own emulator and controller, its figures are put back in lap order, and the
@@ -57,7 +57,7 @@ from typing import Any, Final
 import numpy as np
 from tqdm import tqdm
 
-from companion.config import load_vehicle
+from companion.config import load, load_vehicle
 from companion.embedded import default_vehicle
 from companion.errors import CompanionError
 from companion.gp.model import GPMap
@@ -104,13 +104,15 @@ class CampaignError(CompanionError, ValueError):
 @dataclass(frozen=True, slots=True)
 class CampaignOptions:
     """What to fly: ``laps`` laps on ``wind`` with the nominal model ``vehicle`` (TOML files),
-    the map ``gp`` (npz, optional), ``constraints`` ``"chance"`` or ``"ellipsoid"`` at
-    ``delta``; ``workers`` Ray CPUs (local instance) or the cluster at ``ray_address``."""
+    the map ``gp`` (npz, optional), the MPCC settings ``mpcc`` (TOML, optional: the
+    defaults), ``constraints`` ``"chance"`` or ``"ellipsoid"`` at ``delta``; ``workers`` Ray
+    CPUs (local instance) or the cluster at ``ray_address``."""
 
     laps: int
     wind: Path
     vehicle: Path
     gp: Path | None = None
+    mpcc: Path | None = None
     constraints: str = "chance"
     delta: float = 0.05
     workers: int = 2
@@ -129,10 +131,12 @@ class CampaignOptions:
             )
         if not 0.0 < self.delta < 0.5:
             raise CampaignError(f"--delta {self.delta!r}: allowed (0, 0.5)")
-        for name in ("wind", "vehicle", "gp"):
+        for name in ("wind", "vehicle", "gp", "mpcc"):
             p = getattr(self, name)
             if p is not None and not Path(p).is_file():
                 raise CampaignError(f"--{name} {p}: no such file")
+        if self.mpcc is not None:
+            load(MpccConfig, self.mpcc)  # a bad key or value fails here, naming the file
 
 
 def lap_seeds(seed: int, laps: int) -> list[int]:
@@ -150,6 +154,17 @@ class LapFiles:
     vehicle: bytes
     wind: bytes
     gp: bytes | None
+    mpcc: bytes | None = None
+
+    @classmethod
+    def of(cls, options: CampaignOptions) -> LapFiles:
+        """The files ``options`` names, read."""
+        return cls(
+            vehicle=options.vehicle.read_bytes(),
+            wind=options.wind.read_bytes(),
+            gp=options.gp.read_bytes() if options.gp is not None else None,
+            mpcc=options.mpcc.read_bytes() if options.mpcc is not None else None,
+        )
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -157,6 +172,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--laps", type=int, required=True, help="number of seeded laps (1..100000)")
     p.add_argument("--wind", type=Path, required=True, help="wind field of the emulator (TOML)")
     p.add_argument("--gp", type=Path, default=None, help="GP wind map (gp.npz); none: no GP")
+    p.add_argument(
+        "--mpcc",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MPCC settings TOML (companion.mpcc.config.MpccConfig; default: its defaults)",
+    )
     p.add_argument("--constraints", choices=sorted(CONSTRAINTS), default="chance")
     p.add_argument("--delta", type=float, default=0.05, help="collision probability (0, 0.5)")
     p.add_argument(
@@ -185,6 +207,7 @@ def options_from_args(args: argparse.Namespace) -> CampaignOptions:
         wind=args.wind,
         vehicle=args.vehicle if args.vehicle is not None else default_vehicle(),
         gp=args.gp,
+        mpcc=args.mpcc,
         constraints=args.constraints,
         delta=args.delta,
         workers=args.workers,
@@ -231,8 +254,13 @@ class LapRunner:
         self.gp = self._write("gp.npz", files.gp) if files.gp is not None else None
         self.constraints = constraints
         self.delta = delta
+        settings = (
+            load(MpccConfig, self._write("mpcc.toml", files.mpcc))
+            if files.mpcc is not None
+            else MpccConfig()
+        )
         self.config = config_for_map(
-            dataclasses.replace(MpccConfig(), deadline_s=LAP_DEADLINE_S),
+            dataclasses.replace(settings, deadline_s=LAP_DEADLINE_S),
             GPMap.load(self.gp) if self.gp is not None else None,
         )
         path = named_path("lemniscate", 1.0)
@@ -318,11 +346,7 @@ def run_campaign(options: CampaignOptions) -> dict[str, Any]:
     import ray  # optional dependency (the ``campaign`` extra)
 
     seeds = lap_seeds(options.seed, options.laps)
-    files = LapFiles(
-        vehicle=options.vehicle.read_bytes(),
-        wind=options.wind.read_bytes(),
-        gp=options.gp.read_bytes() if options.gp is not None else None,
-    )
+    files = LapFiles.of(options)
     wall0 = time.monotonic()
     cpu0 = os.times()
     if options.ray_address is None:
@@ -382,6 +406,7 @@ def run_campaign(options: CampaignOptions) -> dict[str, Any]:
         "seed": options.seed,
         "wind": str(options.wind),
         "gp": str(options.gp) if options.gp is not None else None,
+        "mpcc": str(options.mpcc) if options.mpcc is not None else None,
         "vehicle": str(options.vehicle),
         "constraints": options.constraints,
         "delta": options.delta,
@@ -419,11 +444,7 @@ def profile_lap(options: CampaignOptions) -> dict[str, Any]:
     the MPCC step less the solver and the covariance propagation), the emulator process's
     CPU time and the wall time. The profiler adds its own overhead to the companion figures.
     """
-    files = LapFiles(
-        vehicle=options.vehicle.read_bytes(),
-        wind=options.wind.read_bytes(),
-        gp=options.gp.read_bytes() if options.gp is not None else None,
-    )
+    files = LapFiles.of(options)
     runner = LapRunner(files, options.constraints, options.delta)
     prof = cProfile.Profile(time.process_time)
     prof.enable()

@@ -209,6 +209,9 @@ class MpccLap:
             "mpcc": None if self.options.mpcc is None else str(self.options.mpcc),
             "prediction_rmse_m": ctrl.predictions.rmse(ctrl.N),
             "prediction_rmse_1step_m": ctrl.predictions.rmse(1),
+            "offset_free_estimate_mps2": (
+                None if ctrl.disturbance is None else ctrl.disturbance.estimate.tolist()
+            ),
             "solve_ms": {
                 "median": s.percentile_ms(50),
                 "p95": s.percentile_ms(95),

@@ -146,6 +146,11 @@ class MpccConfig:
     the prediction error measured in flight (prior ``model_error_floor + model_error_accel / 2
     tau^2`` [m] at lead ``tau``, worth ``model_error_prior_weight`` samples) to the position
     covariance; ``tighten_sampling`` adds the clearance between stage points to the radii.
+
+    ``disturbance_tau_s`` > 0 turns on the offset-free correction
+    (:mod:`companion.mpcc.disturbance`): the horizontal acceleration the model and the GP mean
+    miss, estimated online with that filter time constant [s] and at most ``disturbance_max``
+    [m/s^2], is added to the prediction. 0 (the default) is the thesis' MPCC.
     """
 
     horizon: int = bounded(2, 200, "", 20)
@@ -169,6 +174,8 @@ class MpccConfig:
     model_error_floor: float = bounded(0.0, 1.0, "m", 0.01)
     model_error_prior_weight: float = bounded(0.0, 1e4, "", 20.0)
     tighten_sampling: bool = True
+    disturbance_tau_s: float = bounded(0.0, 60.0, "s", 0.0)
+    disturbance_max: float = bounded(0.0, 20.0, "m/s^2", 5.0)
     weights: MpccWeights = field(default_factory=MpccWeights)
     bounds: MpccBounds = field(default_factory=MpccBounds)
 

@@ -5,6 +5,9 @@ reads a clock for control, only ``time.perf_counter`` to measure itself):
 
 1. **Bookkeeping** of the prediction error: the measured position is compared with what
    earlier plans predicted for this time (:class:`PredictionTracker`).
+   With the offset-free correction on (``disturbance_tau_s`` > 0), the velocity the last step
+   predicted is compared with the measured one and the disturbance estimate updated
+   (:mod:`companion.mpcc.disturbance`); it is added to the GP mean from here on.
 2. **Delay compensation** (``compensate_delay``): the attitude loop acts on a command
    ``delay`` (0.08 s) after it is sent, so the state the new command meets is ``x(t + delay)``.
    It is predicted from the measured state with the nominal model, the GP mean and the
@@ -59,6 +62,7 @@ from companion.model.quadrotor import (
 )
 from companion.mpcc.config import MpccConfig
 from companion.mpcc.constraints import Obstacle, obstacle_params
+from companion.mpcc.disturbance import DisturbanceEstimator
 from companion.mpcc.ocp import (
     IS,
     NUA,
@@ -68,6 +72,7 @@ from companion.mpcc.ocp import (
     MpccOcp,
     OcpStructure,
     gp_params,
+    with_constant_mean,
 )
 from companion.mpcc.solver import SolveResult, SqpOptions, SqpSolver, shift_multipliers, shift_plan
 from companion.mpcc.tightening import ModelError, ModelErrorPrior, sampling_margin
@@ -318,6 +323,12 @@ class MpccController:
         self.delay = model.delay if cfg.compensate_delay else 0.0
         self.obstacles = list(obstacles)
         self.distance = distance
+        self.disturbance = (
+            DisturbanceEstimator(cfg.disturbance_tau_s, cfg.disturbance_max)
+            if cfg.disturbance_tau_s > 0
+            else None
+        )
+        self._last_state: tuple[float, FloatArray] | None = None
         self._cov = CovariancePropagator(
             model.p, self.dt, self.N, gp, include_noise=cfg.gp_variance_noise
         )
@@ -352,12 +363,19 @@ class MpccController:
         self._gp_block = gp_params(gp, st.n_inducing, st.kernel)
         self.gp = gp
         self._cov.set_gp(gp)
-        self._p_global = self.ocp.global_params(
-            self.model.p,
-            self._gp_block,
-            self.config.weights.vector(),
-            self.model.g,
-            1.0 if gp is not None else 0.0,
+        self._p_global = self._global_params()
+
+    def _global_params(self) -> FloatArray:
+        """The solver's global parameters: the model, the GP mean block (plus the offset-free
+        estimate, if on), the weights."""
+        block, gain = self._gp_block, 1.0 if self.gp is not None else 0.0
+        if self.disturbance is not None:
+            block = with_constant_mean(
+                block, self.disturbance.estimate, self.ocp.structure.n_inducing
+            )
+            gain = 1.0
+        return self.ocp.global_params(
+            self.model.p, block, self.config.weights.vector(), self.model.g, gain
         )
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
@@ -388,6 +406,10 @@ class MpccController:
         self._lam = None
         self._history.clear()
         self._laps = 0
+        self._last_state = None
+        if self.disturbance is not None:
+            self.disturbance.reset()
+            self._p_global = self._global_params()
         x = state.x()
         s0 = self._project(x[0:3], None)
         self._s_start = self._s_last = s0
@@ -407,6 +429,7 @@ class MpccController:
         x = np.nan_to_num(state.x())
         self.stats.steps += 1
         self.predictions.observe(t, x[0:3])
+        self._estimate_disturbance(t, x)
         rollout, x_hat = self._delay_rollout(x, t)
         if self._w is None:
             self.reset(state)
@@ -489,19 +512,38 @@ class MpccController:
         pts_x = np.array([xx for _, xx in rollout[:-1]] + [xx[:9] for xx in X])
         self.predictions.add(t, pts_t, pts_x[:, 0:3], pts_x[:, 3:6])
 
+    def _estimate_disturbance(self, t: float, x: FloatArray) -> None:
+        """Update the offset-free estimate from the last step's prediction error (if on)."""
+        if self.disturbance is None:
+            return
+        last, self._last_state = self._last_state, (t, x.copy())
+        if last is None:
+            return
+        _, x_pred = self._rollout(last[1], last[0], t)
+        self.disturbance.update(t - last[0], x[3:5], x_pred[3:5])
+        self._p_global = self._global_params()
+
     def _delay_rollout(
         self, x: FloatArray, t: float
     ) -> tuple[list[tuple[float, FloatArray]], FloatArray]:
-        """States over ``[t, t + delay]`` under the commands already sent; returns the list
-        of ``(time, state)`` at the segment ends (first: ``(t, x)``) and the final state."""
-        pts = [(t, x.copy())]
-        if self.delay <= 0:
+        """States over ``[t, t + delay]`` under the commands already sent (:meth:`_rollout`)."""
+        return self._rollout(x, t, t + self.delay)
+
+    def _rollout(
+        self, x: FloatArray, t0: float, t1: float
+    ) -> tuple[list[tuple[float, FloatArray]], FloatArray]:
+        """States over ``[t0, t1]`` from ``x`` at ``t0`` under the commands already sent (each
+        acting from its send time + delay), the GP mean and the offset-free estimate; returns
+        the list of ``(time, state)`` at the segment ends (first: ``(t0, x)``) and the final
+        state."""
+        pts = [(t0, x.copy())]
+        if t1 - t0 <= 1e-9:
             return pts, x.copy()
         hover = hover_input(self.model.g)
         hist = list(self._history)
         # command active at tau: the last one sent at or before tau - delay
-        switch = sorted(ts + self.delay for ts, _ in hist if t < ts + self.delay < t + self.delay)
-        bounds = [t, *switch, t + self.delay]
+        switch = sorted(ts + self.delay for ts, _ in hist if t0 < ts + self.delay < t1)
+        bounds = [t0, *switch, t1]
         xc = x.copy()
         for a, b in itertools.pairwise(bounds):
             if b - a <= 1e-9:
@@ -517,10 +559,11 @@ class MpccController:
         return pts, xc
 
     def _disturbance(self, x: FloatArray) -> FloatArray | None:
+        offset = self.disturbance.estimate if self.disturbance is not None else None
         if self.gp is None:
-            return None
+            return None if offset is None else offset.copy()
         out: FloatArray = self.gp.predict_mean(x[0:2].reshape(1, 2))[0]
-        return out
+        return out if offset is None else out + offset
 
     def _project(self, p: FloatArray, s_guess: float | None) -> float:
         """Arc length of the path point nearest to ``p`` (near ``s_guess`` if given)."""

@@ -200,6 +200,17 @@ def gp_params(gp: GPMap | None, n_inducing: int, kernel: str) -> FloatArray:
     return out
 
 
+def with_constant_mean(block: ArrayLike, offset: ArrayLike, n_inducing: int) -> FloatArray:
+    """A copy of the GP mean ``block`` whose constant mean term is raised by ``offset`` (2,)
+    [m/s^2] per output (the offset-free estimate, :mod:`companion.mpcc.disturbance`)."""
+    out = np.array(block, dtype=np.float64)
+    step = param_layout(n_inducing).per_output_mean
+    off = np.asarray(offset, dtype=np.float64)
+    for o in range(2):
+        out[o * step + 3] += off[o]
+    return out
+
+
 # --- the OCP ------------------------------------------------------------------------------
 
 
