@@ -72,6 +72,8 @@ OUTPUTS: Final = ("d_vx", "d_vy")
 INPUTS: Final = ("x", "y")
 MIN_VARIANCE: Final = 1e-10
 """Variance floor [(m/s^2)^2] (GPyTorch's float64 ``min_variance``)."""
+MEAN_CONSTANT_INDEX: Final = 3
+"""Where the constant mean ``c`` sits in one output's mean block (layout above)."""
 MATERN_EPS: Final = 1e-12
 """Added to r^2 under the square root in the CasADi Matern kernel (finite derivative at 0)."""
 _SQRT3: Final = math.sqrt(3.0)
@@ -481,7 +483,7 @@ def casadi_gp_functions(
         pv = p_var[o * pv_n : (o + 1) * pv_n]
         k = _kxz_sx(kernel, xy, pm, n)
         alpha = pm[4 + 2 * n : 4 + 3 * n]
-        means.append(ca.mtimes(k, alpha) + pm[3])
+        means.append(ca.mtimes(k, alpha) + pm[MEAN_CONSTANT_INDEX])
         A = ca.reshape(pv[2:], n, n)
         v = pm[2] + pv[0] + ca.mtimes(ca.mtimes(k, A), k.T)
         if include_noise:

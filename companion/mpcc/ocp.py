@@ -66,7 +66,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.gp.model import GPMap, casadi_gp_functions, param_layout
+from companion.gp.model import MEAN_CONSTANT_INDEX, GPMap, casadi_gp_functions, param_layout
 from companion.model.quadrotor import IPHI, IPSI, ITHETA, NP, dynamics, rk4
 from companion.mpcc.constraints import N_OBST_PARAMS, casadi_rows
 from companion.path.paths import Path
@@ -207,7 +207,7 @@ def with_constant_mean(block: ArrayLike, offset: ArrayLike, n_inducing: int) -> 
     step = param_layout(n_inducing).per_output_mean
     off = np.asarray(offset, dtype=np.float64)
     for o in range(2):
-        out[o * step + 3] += off[o]
+        out[o * step + MEAN_CONSTANT_INDEX] += off[o]
     return out
 
 
