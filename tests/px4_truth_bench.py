@@ -1,20 +1,21 @@
 """Benchmark: what PX4's estimator reports against SIH's truth, in the MPCC lap.
 
     python -m tests.px4_truth_bench [--altitudes 1 2.5] [--laps 3] [--input-change 5]
-                                    [--offset-free 0 0.5]
+                                    [--offset-free 0 0.5] [--delta 0.05 0.01]
 
 For each altitude, MPCC ``input_change`` weight (default: the configured one), offset-free
-filter time constant (``disturbance_tau_s``, default 0: off) and lap it
-boots one PX4 (``tests/px4_sih.py``), collects SIH's truth (HIL_STATE_QUATERNION) while the
-companion flies the MPCC lemniscate with the vehicle identified on SIH, and prints per lap: how
-often the truth touched the ground (1 is the landing at the end), the EKF height minus the
-true height while airborne (percentiles 5, 50, 95 and the largest magnitude [m]), the lap
-time, the clearance the companion measured on the estimate, the 90th percentile of the
-command step near the obstacle (chatter), the contour error, the 1 s prediction error and the
-final offset-free estimate. The truth carries no time stamp (SIH leaves
-``time_usec`` at 0): it is placed on the log's clock by the shift that best matches the two
-height series. This prints what it measured; nothing is asserted (the test of the rule is in
-``tests/test_px4_sih.py``).
+filter time constant (``disturbance_tau_s``, default 0: off), collision probability per
+constraint ``delta`` (default: the configured one) and lap it boots one PX4
+(``tests/px4_sih.py``), collects SIH's truth (HIL_STATE_QUATERNION) while the companion flies
+the MPCC lemniscate with the vehicle identified on SIH, and prints per lap: how often the truth
+touched the ground (1 is the landing at the end), the EKF height minus the true height while
+airborne (percentiles 5, 50, 95 and the largest magnitude [m]), the lap time, the clearance the
+companion measured on the estimate, the 90th percentile of the command step near the obstacle
+(chatter), the contour error, the 1 s prediction error, the final offset-free estimate and the
+largest quantile-calibration scale (:class:`companion.mpcc.tightening.QuantileCalibration`).
+The truth carries no time stamp (SIH leaves ``time_usec`` at 0): it is placed on the log's
+clock by the shift that best matches the two height series. This prints what it measured;
+nothing is asserted (the test of the rule is in ``tests/test_px4_sih.py``).
 """
 
 from __future__ import annotations
@@ -78,37 +79,45 @@ def main() -> int:
     default_weight = MpccWeights().input_change
     parser.add_argument("--input-change", type=float, nargs="+", default=[default_weight])
     parser.add_argument("--offset-free", type=float, nargs="+", default=[0.0], metavar="TAU")
+    parser.add_argument("--delta", type=float, nargs="+", default=[MpccConfig().delta])
     args = parser.parse_args()
     print(
-        "| altitude [m] | input change | offset-free tau [s] | lap | touchdowns | EKF - true "
-        "height p5 / p50 / p95, max abs [m] | lap time [s] | min clearance on the estimate [m] "
-        "| entries | command step p90 near [deg] | contour RMSE [m] | prediction RMSE 1 s [m] "
-        "| offset-free estimate [m/s^2] |"
+        "| altitude [m] | input change | offset-free tau [s] | delta | lap | touchdowns "
+        "| EKF - true height p5 / p50 / p95, max abs [m] | lap time [s] "
+        "| min clearance on the estimate [m] | entries | command step p90 near [deg] "
+        "| contour RMSE [m] | prediction RMSE 1 s [m] "
+        "| offset-free estimate [m/s^2] | quantile scale max |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     runs = [
-        (a, w, tau, lap)
+        (a, w, tau, delta, lap)
         for a in args.altitudes
         for w in args.input_change
         for tau in args.offset_free
+        for delta in args.delta
         for lap in range(args.laps)
     ]
     with tempfile.TemporaryDirectory() as tmp:
-        for altitude, weight, tau, lap in runs:
-            mpcc = MpccConfig(weights=MpccWeights(input_change=weight), disturbance_tau_s=tau)
-            record = Path(tmp) / f"lap-{altitude:g}m-{weight:g}-{tau:g}-{lap}.mcap"
+        for altitude, weight, tau, delta, lap in runs:
+            mpcc = MpccConfig(
+                weights=MpccWeights(input_change=weight), disturbance_tau_s=tau, delta=delta
+            )
+            record = Path(tmp) / f"lap-{altitude:g}m-{weight:g}-{tau:g}-{delta:g}-{lap}.mcap"
             truth, r = fly_lap(altitude, record, mpcc)
             log = read_recording(record).flight_log()
             err = height_error(truth, log.t, log.column("z"))
             p5, p50, p95 = np.percentile(err, [5, 50, 95])
-            est = r["offset_free_estimate_mps2"]
+            est, scale = r["offset_free_estimate_mps2"], r["quantile_scale"]
+            kappa = "-" if scale is None else f"{scale['max']:.2f}"
             print(
-                f"| {altitude:g} | {weight:g} | {tau:g} | {lap} | {truth.touchdowns()} | "
+                f"| {altitude:g} | {weight:g} | {tau:g} | {delta:g} | {lap} | "
+                f"{truth.touchdowns()} | "
                 f"{p5:+.2f} / {p50:+.2f} / {p95:+.2f}, {np.max(np.abs(err)):.2f} | "
                 f"{r['lap_time_s']:.1f} | {r['min_clearance_m']:+.3f} | {r['collisions']} | "
                 f"{r['command_step_p90_near_deg']:.1f} | {r['contour_rmse_m']:.3f} | "
                 f"{r['prediction_rmse_m']:.3f} | "
-                f"{'-' if est is None else f'{est[0]:+.2f}, {est[1]:+.2f}'} |",
+                f"{'-' if est is None else f'{est[0]:+.2f}, {est[1]:+.2f}'} | "
+                f"{kappa} |",
                 flush=True,
             )
     return 0

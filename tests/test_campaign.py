@@ -77,8 +77,10 @@ def _lap(
     away: float,
     lap_time: float = 15.0,
     completed: bool = True,
+    scale: float | None = None,
 ) -> dict[str, Any]:
     return {
+        "quantile_scale": None if scale is None else {"final": 1.0, "max": scale},
         "lap_completed": completed,
         "entry_steps": entries,
         "steps_near": near,
@@ -93,11 +95,14 @@ def _lap(
 
 def test_summarise_counts_entries_and_rates() -> None:
     laps = [
-        _lap(0, 100, 0.02, 0.2, 0.1),
-        _lap(3, 100, -0.01, 0.3, 0.2),
-        _lap(0, 200, 0.05, 0.4, math.nan, lap_time=167.8, completed=False),
+        _lap(0, 100, 0.02, 0.2, 0.1, scale=1.0),
+        _lap(3, 100, -0.01, 0.3, 0.2, scale=1.3),
+        _lap(0, 200, 0.05, 0.4, math.nan, lap_time=167.8, completed=False, scale=1.1),
     ]
     out = summarise(laps, wall_s=30.0, workers=2)
+    assert out["quantile_scale_max"] == pytest.approx(1.3)
+    off = [_lap(0, 100, 0.02, 0.2, 0.1)]  # calibration off: no scale
+    assert summarise(off, wall_s=30.0, workers=1)["quantile_scale_max"] is None
     assert out["laps_completed"] == 2
     assert out["lap_time_s"]["median"] == pytest.approx(15.0)  # the unfinished lap left out
     assert out["laps"] == 3 and out["laps_with_entry"] == 1

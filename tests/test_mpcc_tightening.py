@@ -150,5 +150,8 @@ def test_tightening_keeps_the_lap_out_of_the_disc_in_unmodelled_wind(tighten: bo
     if tighten:
         assert np.min(clearance) > 0.0
         assert ctrl.plan is not None and np.all(np.linalg.eigvalsh(ctrl.plan.covariances) > 0)
+        # Gaussian gusts on the model itself: the Gaussian quantile holds, the calibration
+        # barely scales (bursts do scale it: tests/test_mpcc_calibration.py)
+        assert ctrl.calibration is not None and 1.0 <= ctrl.calibration.max_scale < 1.1
     else:
         assert np.min(clearance) < 0.0

@@ -26,6 +26,8 @@ and within 1.5 m of it, over all laps), ``per_step_violation_rate`` (their ratio
 ``contour_rmse_away_m`` {median} (farther than 1.5 m from the disc: the tracking without the
 detour), ``prediction_rmse_m`` {median} (1 s ahead), ``command_step_p90_near_deg`` {median}
 (how much the roll and pitch commands jump between steps near the obstacle: chatter),
+``quantile_scale_max`` (the largest scale the quantile calibration put on the constraints'
+standard deviation in any lap, :mod:`companion.mpcc.tightening`; None with it off),
 ``laps_completed`` (laps that reached
 the end of the path within :func:`~companion.modes.laps.lap_time_limit_s`; the others stopped
 short, typically stalled in front of the obstacle), ``lap_time_s`` {median} (of the completed
@@ -94,6 +96,7 @@ PER_LAP_KEYS: Final = (
     "solver_failures",
     "solver_fallbacks",
     "deadline_misses",
+    "quantile_scale",
 )
 
 
@@ -334,6 +337,10 @@ def summarise(per_lap: Sequence[dict[str, Any]], wall_s: float, workers: int) ->
         "command_step_p90_near_deg": {
             "median": _median([r["command_step_p90_near_deg"] for r in per_lap])
         },
+        "quantile_scale_max": max(
+            (float(r["quantile_scale"]["max"]) for r in per_lap if r.get("quantile_scale")),
+            default=None,
+        ),
         "laps_completed": sum(1 for r in per_lap if r["lap_completed"]),
         "lap_time_s": {"median": _median([r["lap_time_s"] for r in per_lap if r["lap_completed"]])},
         "laps_per_min": 60.0 * len(per_lap) / wall_s if wall_s > 0 else math.nan,

@@ -209,6 +209,11 @@ class MpccLap:
             "mpcc": None if self.options.mpcc is None else str(self.options.mpcc),
             "prediction_rmse_m": ctrl.predictions.rmse(ctrl.N),
             "prediction_rmse_1step_m": ctrl.predictions.rmse(1),
+            "quantile_scale": (
+                None
+                if ctrl.calibration is None
+                else {"final": ctrl.calibration.scale, "max": ctrl.calibration.max_scale}
+            ),
             "offset_free_estimate_mps2": (
                 None if ctrl.disturbance is None else ctrl.disturbance.estimate.tolist()
             ),

@@ -145,7 +145,10 @@ class MpccConfig:
     Tightening beyond the GP (:mod:`companion.mpcc.tightening`): ``tighten_model_error`` adds
     the prediction error measured in flight (prior ``model_error_floor + model_error_accel / 2
     tau^2`` [m] at lead ``tau``, worth ``model_error_prior_weight`` samples) to the position
-    covariance; ``tighten_sampling`` adds the clearance between stage points to the radii.
+    covariance; ``tighten_sampling`` adds the clearance between stage points to the radii;
+    ``calibrate_quantile`` scales that covariance until its Gaussian quantile covers the
+    ``1 - delta`` quantile of the last ``calibration_window`` normalised prediction errors
+    towards the obstacles (once ``calibration_min_count`` are in).
 
     ``disturbance_tau_s`` > 0 turns on the offset-free correction
     (:mod:`companion.mpcc.disturbance`): the horizontal acceleration the model and the GP mean
@@ -174,6 +177,9 @@ class MpccConfig:
     model_error_floor: float = bounded(0.0, 1.0, "m", 0.01)
     model_error_prior_weight: float = bounded(0.0, 1e4, "", 20.0)
     tighten_sampling: bool = True
+    calibrate_quantile: bool = True
+    calibration_window: int = bounded(10, 1_000_000, "", 8000)
+    calibration_min_count: int = bounded(1, 1_000_000, "", 400)
     disturbance_tau_s: float = bounded(0.0, 60.0, "s", 0.0)
     disturbance_max: float = bounded(0.0, 20.0, "m/s^2", 5.0)
     weights: MpccWeights = field(default_factory=MpccWeights)
@@ -182,6 +188,11 @@ class MpccConfig:
     def __post_init__(self) -> None:
         if self.kernel not in ("rbf", "matern15"):
             raise ConfigError(f"kernel = {self.kernel!r}: allowed values are ['rbf', 'matern15']")
+        if self.calibration_min_count > self.calibration_window:
+            raise ConfigError(
+                f"calibration_min_count = {self.calibration_min_count!r}: must be <= "
+                f"calibration_window = {self.calibration_window!r}"
+            )
         if self.constraint not in ("gaussian", "ellipsoidal"):
             raise ConfigError(
                 f"constraint = {self.constraint!r}: allowed values are ['gaussian', 'ellipsoidal']"

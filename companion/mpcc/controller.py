@@ -4,7 +4,10 @@ One :meth:`~MpccController.command` call (20 Hz, ``state.t`` the clock; the cont
 reads a clock for control, only ``time.perf_counter`` to measure itself):
 
 1. **Bookkeeping** of the prediction error: the measured position is compared with what
-   earlier plans predicted for this time (:class:`PredictionTracker`).
+   earlier plans predicted for this time (:class:`PredictionTracker`). Those errors, in
+   standard deviations of the covariance each plan carried and towards the nearest obstacle,
+   feed the quantile calibration (``calibrate_quantile``,
+   :class:`~companion.mpcc.tightening.QuantileCalibration`).
    With the offset-free correction on (``disturbance_tau_s`` > 0), the velocity the last step
    predicted is compared with the measured one and the disturbance estimate updated
    (:mod:`companion.mpcc.disturbance`); it is added to the GP mean from here on.
@@ -19,8 +22,9 @@ reads a clock for control, only ``time.perf_counter`` to measure itself):
    shifted by ``-L`` after each lap) while the count of laps and the total progress go on.
 4. **Warm start**: the last plan shifted by the steps elapsed (and its multipliers).
 5. **Uncertainty**: covariances along that warm start (:mod:`companion.mpcc.uncertainty`,
-   eq. 3-11) and from them the obstacle constraints' parameters
-   (:mod:`companion.mpcc.constraints`).
+   eq. 3-11) plus the model error measured in flight, scaled by the calibration's
+   ``kappa^2`` (:mod:`companion.mpcc.tightening`), and from them the obstacle constraints'
+   parameters (:mod:`companion.mpcc.constraints`).
 6. **Solve** (:class:`~companion.mpcc.solver.SqpSolver`) within the step's wall-time
    deadline (``deadline_s`` minus what steps 1-5 took).
 7. **Output**: the plan's first input. On a failed solve, or a solve that overran the
@@ -44,7 +48,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,7 +79,13 @@ from companion.mpcc.ocp import (
     with_constant_mean,
 )
 from companion.mpcc.solver import SolveResult, SqpOptions, SqpSolver, shift_multipliers, shift_plan
-from companion.mpcc.tightening import ModelError, ModelErrorPrior, sampling_margin
+from companion.mpcc.tightening import (
+    ModelError,
+    ModelErrorPrior,
+    QuantileCalibration,
+    normal_scores,
+    sampling_margin,
+)
 from companion.mpcc.uncertainty import CovariancePropagator, position_covariance
 from companion.path.paths import Path
 from companion.state import VehicleState
@@ -200,6 +210,16 @@ def _hermite(
     return np.where((h > 0)[:, None], out, p0)
 
 
+class ScoredPredictions(NamedTuple):
+    """Predictions scored at one state: ``predicted`` (M, 2) and ``error`` (M, 2) (flown
+    minus predicted) horizontal positions [m], ``covariance`` (M, 2, 2) [m^2] they came
+    with."""
+
+    predicted: FloatArray
+    error: FloatArray
+    covariance: FloatArray
+
+
 class PredictionTracker:
     """Compares predicted with flown positions when the predicted time arrives.
 
@@ -222,6 +242,7 @@ class PredictionTracker:
         self._pred = np.zeros((self._capacity, horizon, 3))
         self._next = 0
         self._leads = np.arange(1, horizon + 1) * dt
+        self._cov = np.full((self._capacity, horizon, 2, 2), np.nan)
         self.sum_sq = np.zeros(horizon)
         self.outer_xy = np.zeros((horizon, 2, 2))
         self.count = np.zeros(horizon, dtype=np.int64)
@@ -235,9 +256,18 @@ class PredictionTracker:
         self.count[:] = 0
 
     def add(
-        self, t: float, times: FloatArray, positions: FloatArray, velocities: FloatArray
+        self,
+        t: float,
+        times: FloatArray,
+        positions: FloatArray,
+        velocities: FloatArray,
+        covariances: FloatArray | None = None,
+        cov_times: FloatArray | None = None,
     ) -> None:
-        """Register a predicted trajectory (``times`` ascending, from ``t``)."""
+        """Register a predicted trajectory (``times`` ascending, from ``t``), optionally with
+        the horizontal position covariances (K, 2, 2) [m^2] it came with at ``cov_times``
+        (K,) [s] (interpolated; lead times before ``cov_times[1]`` carry none: the plan's
+        first point is fixed)."""
         tj = t + self._leads
         i = np.clip(np.searchsorted(times, tj) - 1, 0, len(times) - 2)
         slot = self._next % self._capacity
@@ -250,23 +280,33 @@ class PredictionTracker:
             velocities[i + 1],
             tj,
         )
+        self._cov[slot] = np.nan
+        if covariances is not None and cov_times is not None and len(cov_times) > 1:
+            inside = (tj >= cov_times[1] - 1e-9) & (tj <= cov_times[-1] + 1e-9)
+            flat = np.asarray(covariances, dtype=np.float64).reshape(len(cov_times), 4)
+            for c in range(4):
+                self._cov[slot, inside, c // 2, c % 2] = np.interp(
+                    tj[inside], cov_times, flat[:, c]
+                )
         self._t0[slot] = t
         self._next += 1
 
-    def observe(self, t: float, p: FloatArray) -> None:
-        """Score the pending predictions for time ``t`` against the measured ``p`` (3,)."""
+    def observe(self, t: float, p: FloatArray) -> ScoredPredictions:
+        """Score the pending predictions for time ``t`` against the measured ``p`` (3,);
+        returns the scored ones that came with a covariance."""
         t0 = self._t0
         with np.errstate(invalid="ignore"):  # empty slots are NaN and never match
             j = np.rint((t - t0) / self.dt)
             hit = (j >= 1) & (j <= self.horizon) & (np.abs(t - (t0 + j * self.dt)) < self.dt / 4)
         k = np.flatnonzero(hit)
-        if k.size == 0:
-            return
         jj = j[k].astype(np.int64) - 1
         e = p[None, :] - self._pred[k, jj]
         np.add.at(self.sum_sq, jj, np.einsum("ij,ij->i", e, e))
         np.add.at(self.outer_xy, jj, e[:, :2, None] * e[:, None, :2])
         np.add.at(self.count, jj, 1)
+        cov = self._cov[k, jj]
+        has = np.all(np.isfinite(cov), axis=(1, 2))
+        return ScoredPredictions(self._pred[k, jj, :2][has], e[has, :2], cov[has])
 
     def rmse(self, horizon_step: int | None = None) -> float:
         """RMSE [m] at one horizon step (1..N) or pooled over all (``None``)."""
@@ -343,6 +383,11 @@ class MpccController:
                 cfg.model_error_accel, cfg.model_error_floor, cfg.model_error_prior_weight
             ),
         )
+        self.calibration = (
+            QuantileCalibration(cfg.delta, cfg.calibration_window, cfg.calibration_min_count)
+            if cfg.calibrate_quantile
+            else None
+        )
         self.plan: Plan | None = None
         self._w: FloatArray | None = None
         self._lam: FloatArray | None = None
@@ -353,6 +398,7 @@ class MpccController:
         self._s_last = 0.0
         self._z_ref = 0.0
         self._last_cov = np.zeros((self.N + 1, 2, 2))
+        self._last_cov_model = self._last_cov
         self._side: dict[tuple[float, float, float, int], float] = {}
 
     # -- configuration at run time ----------------------------------------------------------
@@ -401,6 +447,8 @@ class MpccController:
         iterations, no deadline: call it before the flight loop starts)."""
         self.stats = MpccStats()
         self.predictions.reset()
+        if self.calibration is not None:
+            self.calibration.reset()
         self.plan = None
         self._w = None
         self._lam = None
@@ -428,7 +476,7 @@ class MpccController:
         t = float(state.t)
         x = np.nan_to_num(state.x())
         self.stats.steps += 1
-        self.predictions.observe(t, x[0:3])
+        self._calibrate(self.predictions.observe(t, x[0:3]))
         self._estimate_disturbance(t, x)
         rollout, x_hat = self._delay_rollout(x, t)
         if self._w is None:
@@ -510,7 +558,17 @@ class MpccController:
         )
         pts_t = np.array([tt for tt, _ in rollout[:-1]] + list(times))
         pts_x = np.array([xx for _, xx in rollout[:-1]] + [xx[:9] for xx in X])
-        self.predictions.add(t, pts_t, pts_x[:, 0:3], pts_x[:, 3:6])
+        self.predictions.add(t, pts_t, pts_x[:, 0:3], pts_x[:, 3:6], self._last_cov_model, times)
+
+    def _calibrate(self, scored: ScoredPredictions) -> None:
+        """Feed the scored predictions to the quantile calibration (if on and there are
+        obstacles to score them towards)."""
+        if self.calibration is None or not self.obstacles or scored.predicted.size == 0:
+            return
+        centres = np.array([ob.centre for ob in self.obstacles])
+        self.calibration.update(
+            normal_scores(scored.predicted, scored.error, scored.covariance, centres)
+        )
 
     def _estimate_disturbance(self, t: float, x: FloatArray) -> None:
         """Update the offset-free estimate from the last step's prediction error (if on)."""
@@ -704,6 +762,9 @@ class MpccController:
         else:
             cov = np.zeros((self.N + 1, 2, 2))
         cov = cov + self._model_error_cov()
+        self._last_cov_model = cov
+        if self.calibration is not None:
+            cov = cov * self.calibration.scale**2
         self._last_cov = cov
         ps = np.zeros((ocp.n_stage, self.N))
         ps[0] = self._v_ref(X[:-1, IS])

@@ -25,15 +25,26 @@ The chance constraint (:mod:`companion.mpcc.constraints`) keeps the *predicted* 
   ``b - sqrt(b^2 - (d/2)^2)`` (``d`` the distance between them), and the flown curve bows
   from the chord by at most ``a_max dt^2 / 8`` (``a_max`` the largest horizontal
   acceleration the commands allow). :func:`sampling_margin` is their sum.
+* **Tails heavier than Gaussian.** ``C`` matches the error's second moment, but the
+  constraints read a Gaussian quantile ``z_{1-delta}`` off it. Where the model errs in bursts
+  (on PX4 SIH, in the fast turns round the obstacle) more than ``delta`` of the errors lie
+  beyond ``z_{1-delta}`` standard deviations. :class:`QuantileCalibration` scores every
+  prediction towards the nearest obstacle, ``-n . e / sqrt(n^T C n)`` (``n`` the unit vector
+  from the obstacle's centre to the predicted point, :func:`normal_scores`), and scales the
+  covariance by ``kappa^2`` with ``kappa = max(1, q / z_{1-delta})``, ``q`` the split-conformal
+  ``1 - delta`` quantile of the recent scores (:func:`conformal_quantile`). Gaussian errors
+  give ``kappa`` near 1: the constraint is unchanged where ``C`` already keeps its promise.
 
 Units: m, s, m/s^2.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.special
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
@@ -125,4 +136,94 @@ def sampling_margin(
     return out
 
 
-__all__ = ["ModelError", "ModelErrorPrior", "sampling_margin"]
+def conformal_quantile(scores: ArrayLike, level: float) -> float:
+    """Split-conformal ``level`` quantile of ``scores`` (n,): the ``ceil((n + 1) level)``-th
+    smallest, ``inf`` when ``n`` is too small for it to exist (``n < level / (1 - level)``).
+
+    With exchangeable scores a new one lies at or below it with probability >= ``level``.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level = {level!r}: must be in (0, 1)")
+    v = np.asarray(scores, dtype=np.float64).reshape(-1)
+    rank = math.ceil((v.size + 1) * level)
+    if rank > v.size:
+        return math.inf
+    return float(np.partition(v, rank - 1)[rank - 1])
+
+
+def normal_scores(
+    predicted: ArrayLike, error: ArrayLike, covariance: ArrayLike, centres: ArrayLike
+) -> FloatArray:
+    """Normalised errors towards the nearest obstacle (M,) [-].
+
+    ``predicted`` (M, 2) predicted positions [m], ``error`` (M, 2) flown minus predicted [m],
+    ``covariance`` (M, 2, 2) the position covariance the prediction came with [m^2],
+    ``centres`` (K, 2) obstacle centres [m]. Positive: the vehicle ended closer to the
+    obstacle than predicted, in standard deviations along the normal ``n`` (centre to predicted
+    point). A point on a centre has no normal and scores 0.
+    """
+    P = np.asarray(predicted, dtype=np.float64).reshape(-1, 2)
+    E = np.asarray(error, dtype=np.float64).reshape(-1, 2)
+    S = np.asarray(covariance, dtype=np.float64).reshape(-1, 2, 2)
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    if c.size == 0:
+        raise ValueError("normal_scores: no obstacle centres")
+    d = P[:, None, :] - c[None, :, :]
+    rel = d[np.arange(len(P)), np.argmin(np.einsum("mki,mki->mk", d, d), axis=1)]
+    norm = np.linalg.norm(rel, axis=1)
+    n = np.divide(rel, norm[:, None], out=np.zeros_like(rel), where=norm[:, None] > 1e-9)
+    sd = np.sqrt(np.maximum(np.einsum("mi,mij,mj->m", n, S, n), 1e-18))
+    out: FloatArray = np.where(norm > 1e-9, -np.einsum("mi,mi->m", n, E) / sd, 0.0)
+    return out
+
+
+class QuantileCalibration:
+    """Scale ``kappa`` [-] of the position standard deviation the constraints read
+    (module docstring): the recent ``window`` scores, ``kappa = 1`` until ``min_count`` of
+    them are in. ``delta`` the collision probability per constraint."""
+
+    def __init__(self, delta: float, window: int = 8000, min_count: int = 400) -> None:
+        if not 0.0 < delta < 0.5:
+            raise ValueError(f"delta = {delta!r}: must be in (0, 0.5)")
+        if not 1 <= min_count <= window:
+            raise ValueError(f"min_count = {min_count!r}, window = {window!r}: need 1..window")
+        self.delta = float(delta)
+        self.z = float(math.sqrt(2.0) * scipy.special.erfinv(1.0 - 2.0 * delta))
+        self.min_count = int(min_count)
+        self._ring = np.zeros(int(window))
+        self._n = 0
+        self.scale = 1.0
+        self.max_scale = 1.0
+
+    def reset(self) -> None:
+        """Forget the scores."""
+        self._n = 0
+        self.scale = self.max_scale = 1.0
+
+    @property
+    def count(self) -> int:
+        """Scores held (at most ``window``)."""
+        return min(self._n, self._ring.size)
+
+    def update(self, scores: ArrayLike) -> float:
+        """Add ``scores`` (M,) [-] and return the new ``kappa``."""
+        v = np.asarray(scores, dtype=np.float64).reshape(-1)
+        v = v[np.isfinite(v)][-self._ring.size :]
+        idx = (self._n + np.arange(v.size)) % self._ring.size
+        self._ring[idx] = v
+        self._n += v.size
+        if self.count >= self.min_count:
+            q = conformal_quantile(self._ring[: self.count], 1.0 - self.delta)
+            self.scale = max(1.0, q / self.z)
+            self.max_scale = max(self.max_scale, self.scale)
+        return self.scale
+
+
+__all__ = [
+    "ModelError",
+    "ModelErrorPrior",
+    "QuantileCalibration",
+    "conformal_quantile",
+    "normal_scores",
+    "sampling_margin",
+]
