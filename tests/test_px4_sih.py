@@ -44,6 +44,16 @@ pytestmark = [
 PRIOR = ROOT / "config" / "vehicle" / "px4_sih_prior.toml"
 IDENTIFIED = ROOT / "config" / "vehicle" / "px4_sih_identified.toml"
 TEST_TIMEOUT_S = 120
+LAP_FIGURES = (
+    "lap_time_s",
+    "min_clearance_m",
+    "collisions",
+    "command_step_p90_near_deg",
+    "contour_rmse_m",
+    "prediction_rmse_m",
+    "quantile_scale",
+    "solver_failures",
+)
 
 
 @pytest.fixture
@@ -121,14 +131,15 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     record = tmp_path / "mpcc.mcap"
     session = dataclasses.replace(_session(px4, record), vehicle=load_vehicle(IDENTIFIED))
     truth, result = px4_sih.fly_path(px4, session, "mpcc", "lemniscate")
+    seen = {k: result[k] for k in LAP_FIGURES}  # printed with any failure below
     assert truth.touchdowns() == 1 and truth.heights().max() > 1.5
-    assert result["solver_failures"] == 0
-    assert result["lap_time_s"] < 40.0  # the whole lap was flown by progress
-    assert result["contour_rmse_m"] < 0.6
-    assert result["collisions"] == 0 and result["min_clearance_m"] > 0.0
+    assert result["solver_failures"] == 0, seen
+    assert result["lap_time_s"] < 40.0, seen  # the whole lap was flown by progress
+    assert result["contour_rmse_m"] < 0.6, seen
+    assert result["collisions"] == 0 and result["min_clearance_m"] > 0.0, seen
     # the commands do not jump between the tilt bounds near the obstacle (without the
     # input-change cost the 90th percentile of the step there was 31-71 deg on PX4, README)
-    assert result["command_step_p90_near_deg"] < 25.0
+    assert result["command_step_p90_near_deg"] < 25.0, seen
     assert "Mode: AUTO_LAND" in _events(record)
     assert not read_recording(record).topic("/state")[-1].data["armed"]
 
