@@ -2,10 +2,12 @@
 
     python -m tests.px4_truth_bench [--altitudes 1 2.5] [--laps 3] [--input-change 5]
                                     [--offset-free 0 0.5] [--delta 0.05 0.01]
+                                    [--rate-max 0 220]
 
 For each altitude, MPCC ``input_change`` weight (default: the configured one), offset-free
 filter time constant (``disturbance_tau_s``, default 0: off), collision probability per
-constraint ``delta`` (default: the configured one) and lap it boots one PX4
+constraint ``delta`` (default: the configured one), attitude rate limit of the command bounds
+(``attitude_rate_max_deg``, default 0: none) and lap it boots one PX4
 (``tests/px4_sih.py``), collects SIH's truth (HIL_STATE_QUATERNION) while the companion flies
 the MPCC lemniscate with the vehicle identified on SIH, and prints per lap: how often the truth
 touched the ground (1 is the landing at the end), the EKF height minus the true height while
@@ -80,29 +82,35 @@ def main() -> int:
     parser.add_argument("--input-change", type=float, nargs="+", default=[default_weight])
     parser.add_argument("--offset-free", type=float, nargs="+", default=[0.0], metavar="TAU")
     parser.add_argument("--delta", type=float, nargs="+", default=[MpccConfig().delta])
+    parser.add_argument("--rate-max", type=float, nargs="+", default=[0.0], metavar="DEG_S")
     args = parser.parse_args()
     print(
-        "| altitude [m] | input change | offset-free tau [s] | delta | lap | touchdowns "
+        "| altitude [m] | input change | offset-free tau [s] | delta | rate max [deg/s] | lap "
+        "| touchdowns "
         "| EKF - true height p5 / p50 / p95, max abs [m] | lap time [s] "
         "| min clearance on the estimate [m] | entries | command step p90 near [deg] "
         "| contour RMSE [m] | prediction RMSE 1 s [m] "
         "| offset-free estimate [m/s^2] | quantile scale max |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     runs = [
-        (a, w, tau, delta, lap)
+        (a, w, tau, delta, rate, lap)
         for a in args.altitudes
         for w in args.input_change
         for tau in args.offset_free
         for delta in args.delta
+        for rate in args.rate_max
         for lap in range(args.laps)
     ]
     with tempfile.TemporaryDirectory() as tmp:
-        for altitude, weight, tau, delta, lap in runs:
+        for i, (altitude, weight, tau, delta, rate, lap) in enumerate(runs):
             mpcc = MpccConfig(
-                weights=MpccWeights(input_change=weight), disturbance_tau_s=tau, delta=delta
+                weights=MpccWeights(input_change=weight),
+                disturbance_tau_s=tau,
+                delta=delta,
+                attitude_rate_max_deg=rate,
             )
-            record = Path(tmp) / f"lap-{altitude:g}m-{weight:g}-{tau:g}-{delta:g}-{lap}.mcap"
+            record = Path(tmp) / f"lap-{i}.mcap"
             truth, r = fly_lap(altitude, record, mpcc)
             log = read_recording(record).flight_log()
             err = height_error(truth, log.t, log.column("z"))
@@ -110,7 +118,7 @@ def main() -> int:
             est, scale = r["offset_free_estimate_mps2"], r["quantile_scale"]
             kappa = "-" if scale is None else f"{scale['max']:.2f}"
             print(
-                f"| {altitude:g} | {weight:g} | {tau:g} | {delta:g} | {lap} | "
+                f"| {altitude:g} | {weight:g} | {tau:g} | {delta:g} | {rate:g} | {lap} | "
                 f"{truth.touchdowns()} | "
                 f"{p5:+.2f} / {p50:+.2f} / {p95:+.2f}, {np.max(np.abs(err)):.2f} | "
                 f"{r['lap_time_s']:.1f} | {r['min_clearance_m']:+.3f} | {r['collisions']} | "

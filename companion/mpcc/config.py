@@ -154,6 +154,11 @@ class MpccConfig:
     (:mod:`companion.mpcc.disturbance`): the horizontal acceleration the model and the GP mean
     miss, estimated online with that filter time constant [s] and at most ``disturbance_max``
     [m/s^2], is added to the prediction. 0 (the default) is the thesis' MPCC.
+
+    ``attitude_rate_max_deg`` > 0 bounds each stage's roll and pitch commands to what an
+    attitude loop limited to that rate [deg/s] can follow with the model's lag
+    (:mod:`companion.mpcc.rate_limit`; PX4: ``MC_ROLLRATE_MAX``, ``config/mpcc/px4.toml``).
+    0 (the default): no bound, the thesis' MPCC.
     """
 
     horizon: int = bounded(2, 200, "", 20)
@@ -181,6 +186,7 @@ class MpccConfig:
     calibration_window: int = bounded(10, 1_000_000, "", 8000)
     calibration_min_count: int = bounded(1, 1_000_000, "", 400)
     disturbance_tau_s: float = bounded(0.0, 60.0, "s", 0.0)
+    attitude_rate_max_deg: float = bounded(0.0, 2000.0, "deg/s", 0.0)
     disturbance_max: float = bounded(0.0, 20.0, "m/s^2", 5.0)
     weights: MpccWeights = field(default_factory=MpccWeights)
     bounds: MpccBounds = field(default_factory=MpccBounds)

@@ -26,7 +26,9 @@ reads a clock for control, only ``time.perf_counter`` to measure itself):
    ``kappa^2`` (:mod:`companion.mpcc.tightening`), and from them the obstacle constraints'
    parameters (:mod:`companion.mpcc.constraints`).
 6. **Solve** (:class:`~companion.mpcc.solver.SqpSolver`) within the step's wall-time
-   deadline (``deadline_s`` minus what steps 1-5 took).
+   deadline (``deadline_s`` minus what steps 1-5 took). With ``attitude_rate_max_deg`` set,
+   each stage's roll and pitch commands are bounded to what the vehicle's attitude rate
+   limit lets the lag follow (:mod:`companion.mpcc.rate_limit`).
 7. **Output**: the plan's first input. On a failed solve, or a solve that overran the
    deadline, the **previous plan shifted** gives the input (``fallbacks``), while it is less
    than N steps old; without one, a **brake** law (level the attitude against the velocity,
@@ -56,6 +58,10 @@ from numpy.typing import NDArray
 from companion.control.base import CommandLimits
 from companion.gp.model import GPMap
 from companion.model.quadrotor import (
+    IP_K_PITCH,
+    IP_K_ROLL,
+    IP_TAU_PITCH,
+    IP_TAU_ROLL,
     IPHI,
     IPSI,
     ITHETA,
@@ -71,6 +77,7 @@ from companion.mpcc.ocp import (
     IS,
     NUA,
     NXA,
+    NZ,
     STAGE_OBSTACLES,
     STAGE_RATE,
     MpccOcp,
@@ -78,6 +85,7 @@ from companion.mpcc.ocp import (
     gp_params,
     with_constant_mean,
 )
+from companion.mpcc.rate_limit import command_bounds
 from companion.mpcc.solver import SolveResult, SqpOptions, SqpSolver, shift_multipliers, shift_plan
 from companion.mpcc.tightening import (
     ModelError,
@@ -705,6 +713,22 @@ class MpccController:
         U[:, IU_THRUST] = self.model.g
         return self.ocp.pack(X, U), np.zeros((NXA, self.N))
 
+    def _rate_bounds(self, X: FloatArray, lbw: FloatArray, ubw: FloatArray) -> None:
+        """Narrow every stage's roll and pitch command bounds (in place) to what the attitude
+        rate limit allows from the warm start's attitude ``X`` (N+1, 10) there
+        (``attitude_rate_max_deg``, :mod:`companion.mpcc.rate_limit`; 0: unchanged)."""
+        r_max = math.radians(self.config.attitude_rate_max_deg)
+        if r_max <= 0:
+            return
+        p = self.model.p
+        first = np.arange(self.N) * NZ + NXA  # u_k[0] in w
+        axes = ((IP_K_ROLL, IP_TAU_ROLL, IPHI), (IP_K_PITCH, IP_TAU_PITCH, ITHETA))
+        for axis, (ik, itau, ix) in enumerate(axes):
+            j = first + axis
+            lbw[j], ubw[j] = command_bounds(
+                X[:-1, ix], float(p[ik]), float(p[itau]), r_max, lbw[j], ubw[j]
+            )
+
     def _bounds(self, x0: FloatArray, s0: float) -> tuple[FloatArray, FloatArray]:
         b = self.config.bounds
         lo_x = np.full(NXA, -np.inf)
@@ -785,6 +809,7 @@ class MpccController:
             extra_clearance=self._sampling_margin(X),
         ).T
         lbw, ubw = self._bounds(x0, s0)
+        self._rate_bounds(X, lbw, ubw)
         w = np.clip(ocp.pack(X, U), lbw, ubw)  # the warm start inside its bounds
         return self.solver.solve(
             w, lam, self._p_global, ps, lbw, ubw, max_iter=max_iter, budget_s=budget_s
