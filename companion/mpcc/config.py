@@ -186,8 +186,8 @@ class MpccConfig:
     calibration_window: int = bounded(10, 1_000_000, "", 8000)
     calibration_min_count: int = bounded(1, 1_000_000, "", 400)
     disturbance_tau_s: float = bounded(0.0, 60.0, "s", 0.0)
-    attitude_rate_max_deg: float = bounded(0.0, 2000.0, "deg/s", 0.0)
     disturbance_max: float = bounded(0.0, 20.0, "m/s^2", 5.0)
+    attitude_rate_max_deg: float = bounded(0.0, 2000.0, "deg/s", 0.0)
     weights: MpccWeights = field(default_factory=MpccWeights)
     bounds: MpccBounds = field(default_factory=MpccBounds)
 
