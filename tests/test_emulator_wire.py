@@ -824,6 +824,48 @@ def test_attitude_quaternion_matches_attitude_euler(client: WireClient) -> None:
     assert abs(sum(a * b for a, b in zip(got, q, strict=True))) == pytest.approx(1.0, abs=1e-5)
 
 
+YAW_RATE_ONLY_IGNORED_RATES = 1 | 2  # roll and pitch rates ignored, body_yaw_rate used
+
+
+@pytest.mark.parametrize(
+    ("offset", "rate", "case"),
+    [
+        (0.5, 0.0, "a quaternion heading 0.5 rad away, no yaw rate: the vehicle turns to it"),
+        (0.0, 0.3, "the quaternion turning at 0.3 rad/s with the feed-forward: it follows"),
+    ],
+)
+def test_offboard_attitude_tracks_the_quaternion_heading(
+    client: WireClient, offset: float, rate: float, case: str
+) -> None:
+    """PX4's attitude controller tracks SET_ATTITUDE_TARGET's yaw (MC_YAW_P) and adds
+    ``body_yaw_rate`` as a feed-forward; on PX4 SIH a setpoint that re-sent the measured yaw
+    let the heading wander by 40 deg in an MPCC lap (README)."""
+    arm_and_take_off(client)
+    yaw0, thrust = enter_offboard_level(client)
+    t0 = client.t
+
+    def send(c: WireClient) -> None:
+        heading = yaw0 + offset + rate * (c.t - t0)  # NED yaw
+        c.mav.set_attitude_target_send(
+            int(c.t * 1000),
+            c.target,
+            1,
+            YAW_RATE_ONLY_IGNORED_RATES,
+            q_from_euler_zyx(0.0, 0.0, heading),
+            0.0,
+            0.0,
+            rate,
+            thrust,
+        )
+
+    client.on_step = send
+    client.steps(40)  # 2 s: MC_YAW_P 2.8 1/s settles 0.5 rad to within 0.2 %
+    want = yaw0 + offset + rate * (client.t - t0)
+    got = client.latest("ATTITUDE").yaw
+    error = math.atan2(math.sin(got - want), math.cos(got - want))
+    assert abs(error) < 0.03, f"{case}: heading error {error:.3f} rad"
+
+
 # --- REQUEST_MESSAGE, SET_MESSAGE_INTERVAL -------------------------------------------------------
 
 

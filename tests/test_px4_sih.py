@@ -109,6 +109,20 @@ def test_takeoff_offboard_pid_square_land_disarm(px4: px4_sih.Px4Instance, tmp_p
     assert result["lockstep"] is False and result["loop_speedup"] == pytest.approx(1.0, abs=0.2)
 
 
+def _heading_error_deg(record: Path) -> np.ndarray:
+    """|measured yaw - commanded heading| [deg] over the MPCC lap (the first to the last plan):
+    the heading is the lap's first measured yaw plus the integral of the commanded yaw rate."""
+    recording = read_recording(record)
+    plans = recording.topic("/plan")
+    log = recording.flight_log()
+    t = log.column("t")
+    lap = (t >= plans[0].data["t"]) & (t <= plans[-1].data["t"])
+    t, yaw = t[lap], np.unwrap(log.column("yaw")[lap])
+    turned = np.concatenate([[0.0], np.cumsum(log.column("yaw_rate_cmd")[lap][:-1] * np.diff(t))])
+    out: np.ndarray = np.degrees(np.abs(yaw - (yaw[0] + turned)))
+    return out
+
+
 def _fly_routine(px4: px4_sih.Px4Instance, tmp_path: Path, routine: str, duration_s: float) -> Any:
     summary = run_sysid(
         SysidOptions(
@@ -145,6 +159,10 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     assert result["command_step_p90_near_deg"] < 25.0, seen
     assert "Mode: AUTO_LAND" in _events(record)
     assert not read_recording(record).topic("/state")[-1].data["armed"]
+    # PX4 holds the quaternion's heading: sent as the measured yaw, the median error was
+    # 0.5-9.2 deg in 14 laps (10 above 3); held by the companion, 0.9-2.0 in 10 (README)
+    heading = _heading_error_deg(record)
+    assert np.median(heading) < 3.0, (np.median(heading), np.percentile(heading, 95))
 
 
 @pytest.mark.timeout(TEST_TIMEOUT_S)

@@ -215,7 +215,8 @@ def test_sigkill_of_the_companion_holds_then_lands(
     assert last_offboard_t <= lost + 0.05
     # COM_OF_LOSS_T after the last setpoint, in simulated time: the command the emulator applies
     # changes with every setpoint of the lemniscate and holds the last one until the failsafe
-    keys = ("roll_cmd", "pitch_cmd", "yaw_rate_cmd", "thrust_cmd")
+    # (roll, pitch and thrust: the applied yaw rate goes on turning to the quaternion's heading)
+    keys = ("roll_cmd", "pitch_cmd", "thrust_cmd")
     offboard = [r.data for r in rows if r.data["mode"] == "OFFBOARD" and r.data["t"] < lost + 1.0]
     cmds = [(d["t"], tuple(d[k] for k in keys)) for d in offboard]
     last_setpoint = max(t for (t, c), (_, c0) in zip(cmds[1:], cmds[:-1], strict=True) if c != c0)

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from companion.control.base import Controller, finite_or
 from companion.errors import CompanionError
+from companion.flight.heading import HeadingSetpoint
 from companion.link.mavlink_link import LinkError, MavlinkLink
 from companion.state import VehicleState
 from companion.telemetry.sink import TelemetrySink
@@ -69,6 +70,9 @@ class FlightLoop:
         self.last_state: VehicleState | None = None
         self.last_command: NDArray[np.float64] | None = None
         """The input (4,) sent at the last step: roll, pitch [rad], yaw rate [rad/s], T_d."""
+        self.heading = HeadingSetpoint()
+        """The yaw sent in the quaternion: the commanded yaw rate integrated while a controller
+        flies, the measured yaw otherwise (PX4 holds the quaternion's heading)."""
         self.halted = False
         self._mode = ""
         self._armed: bool | None = None
@@ -118,16 +122,19 @@ class FlightLoop:
             raise FlightError(f"telemetry lost: level hover sent, HOLD requested ({exc})") from exc
         self._flush_telemetry(state.t)
         fallback = hover_input(state)
+        yaw = float(state.euler[2])
         if controller is None:
             u = fallback
+            heading = self.heading.anchor(yaw, state.t)
         else:
             raw = np.asarray(controller.command(state), dtype=float)
             u = finite_or(raw, fallback)
             if u is not raw:
                 self.stats.fallbacks += 1
                 self.sink.event(state.t, "controller output not finite: hover", kind="fallback")
+            heading = self.heading.advance(yaw, float(u[2]), state.t)
         self.last_command = u
-        thrust_cmd = self.link.send_attitude(u, state.voltage, float(state.euler[2]))
+        thrust_cmd = self.link.send_attitude(u, state.voltage, heading)
         if thrust_cmd is not None:  # logged at the time it takes effect
             self.sink.setpoint(self.link.step_time_ms / 1000.0, u, thrust_cmd)
         self.link.end_step()
@@ -149,7 +156,8 @@ class FlightLoop:
             t, f"telemetry lost: {why}; level hover, HOLD requested", level="error", kind="failsafe"
         )
         if last is not None:
-            self.link.send_attitude(hover_input(last), last.voltage, float(last.euler[2]))
+            heading = self.heading.advance(float(last.euler[2]), 0.0, last.t)
+            self.link.send_attitude(hover_input(last), last.voltage, heading)
         self.link.request_mode_nowait("AUTO_LOITER")
 
     def resume(self) -> None:

@@ -444,10 +444,11 @@ class MavlinkLink:
     def send_attitude(self, u: np.ndarray, voltage: float, yaw: float) -> float | None:
         """Send ``u = [phi_d, theta_d, psidot_d, T_d]`` as SET_ATTITUDE_TARGET.
 
-        The quaternion carries (phi_d, theta_d) at the current yaw ``yaw`` [rad]; the yaw rate
-        goes in ``body_yaw_rate`` (FRD z is down: ``-psidot_d``); thrust is eq. 1-11 at the
-        measured ``voltage`` [V], clamped to 0..1. A non-finite input is refused before the
-        wire (counted, returns None); otherwise returns the normalised thrust sent.
+        The quaternion carries (phi_d, theta_d) at the heading setpoint ``yaw`` [rad, ENU]
+        (PX4 tracks it: :mod:`companion.flight.heading`); the yaw rate goes in
+        ``body_yaw_rate`` as its feed-forward (FRD z is down: ``-psidot_d``); thrust is eq.
+        1-11 at the measured ``voltage`` [V], clamped to 0..1. A non-finite input is refused
+        before the wire (counted, returns None); otherwise returns the normalised thrust sent.
         """
         u = np.asarray(u, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)) or not math.isfinite(yaw):

@@ -24,6 +24,9 @@ docs/reliability.md "PX4 semantics"):
 - State of charge below ``soc_critical`` -> Land (COM_LOW_BAT_ACT), once per flight.
 - Auto-disarm 2 s after landing (COM_DISARM_LAND; after Land, Takeoff or Return the mode
   becomes Hold) and 10 s after arming without taking off (COM_DISARM_PRFLT; mode kept).
+- SET_ATTITUDE_TARGET's quaternion yaw is tracked (MC_YAW_P, PX4's AttitudeControl) and its
+  ``body_yaw_rate`` is added as a feed-forward: a setpoint that carries the measured yaw leaves
+  the heading without feedback (PX4 SIH, 2026-12-24: it wandered by 40 deg in a lap).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from sim_autopilot.config import AutopilotConfig, BatteryConfig
 DISARM_LAND_S = 2.0  # COM_DISARM_LAND
 DISARM_PREFLIGHT_S = 10.0  # COM_DISARM_PRFLT
 TAKEOFF_SPEED = 1.5  # MPC_TKO_SPEED [m/s]
+YAW_P = 2.8  # MC_YAW_P [1/s]: small-error yaw gain (PX4 divides MC_YAW_WEIGHT back out)
 IDLE_THRUST = 0.05  # normalised thrust of spinning props on the ground
 RAMP_LEAD_M = 1.5  # how far a moving height setpoint may run ahead of the vehicle [m]
 # COM_OBL_RC_ACT values the emulator implements -> the fallback mode
@@ -339,12 +343,10 @@ class Commander:
             return last
         roll = sp.roll if sp.roll is not None else last.roll
         pitch = sp.pitch if sp.pitch is not None else last.pitch
-        if sp.yaw_rate is not None:
-            yaw_rate = sp.yaw_rate
-        elif sp.yaw is not None:
-            yaw_rate = 2.0 * math.atan2(math.sin(sp.yaw - state.yaw), math.cos(sp.yaw - state.yaw))
-        else:
-            yaw_rate = 0.0
+        yaw_rate = sp.yaw_rate if sp.yaw_rate is not None else 0.0
+        if sp.yaw is not None:
+            error = math.atan2(math.sin(sp.yaw - state.yaw), math.cos(sp.yaw - state.yaw))
+            yaw_rate += YAW_P * error
         thrust = sp.thrust if sp.thrust is not None else last.thrust
         tilt = self.config.max_tilt
         return AttitudeThrust(
