@@ -192,6 +192,13 @@ class SensorsConfig:
     # z_drift_tau; 0 switches it off
     z_drift: float = bounded(0.0, 2.0, "m", 0.0)
     z_drift_tau: float = bounded(0.1, 1000.0, "s", 20.0)
+    # horizontal position and velocity errors of the estimate, each axis its own seeded
+    # Ornstein-Uhlenbeck offset (PX4 EKF2 on SIH in an MPCC lap: about 0.06 m over 1-3 s and
+    # 0.12 m/s over 0.55 s, sim_autopilot/autopilot/estimator.py); 0 switches them off
+    xy_drift: float = bounded(0.0, 2.0, "m", 0.0)
+    xy_drift_tau: float = bounded(0.05, 1000.0, "s", 1.5)
+    v_drift: float = bounded(0.0, 2.0, "m/s", 0.0)
+    v_drift_tau: float = bounded(0.05, 1000.0, "s", 0.55)
 
 
 @dataclass(frozen=True, slots=True)

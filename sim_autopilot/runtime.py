@@ -46,7 +46,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_autopilot.autopilot.commander import Commander
-from sim_autopilot.autopilot.estimator import AltitudeDrift
+from sim_autopilot.autopilot.estimator import DriftOffset
 from sim_autopilot.autopilot.hold import AttitudeThrust, HoldController
 from sim_autopilot.config import EmulatorConfig
 from sim_autopilot.mavlink.faults import RX, is_setpoint
@@ -101,13 +101,22 @@ class Emulator:
         self.server = MavlinkServer(transport, self.vehicle, self.commander, rate, options.lockstep)
         self.transport = transport
         server = self.server
-        self._drift = AltitudeDrift(
-            np.random.default_rng([seed, 0xA17]),  # a stream of its own, apart from the physics
-            cfg.sensors.z_drift,
-            cfg.sensors.z_drift_tau,
-            AUTOPILOT_DIVIDER / rate,
-        )
-        server.estimate = self._estimate(self._drift.offset)
+        sens, dt_ap = cfg.sensors, AUTOPILOT_DIVIDER / rate
+        # each offset a stream of its own, apart from the physics (z's as before x, y, vx, vy)
+        streams = [
+            [seed, 0xA17, 0],
+            [seed, 0xA17, 1],
+            [seed, 0xA17],
+            [seed, 0xA17, 3],
+            [seed, 0xA17, 4],
+        ]
+        drifts = [(sens.xy_drift, sens.xy_drift_tau)] * 2 + [(sens.z_drift, sens.z_drift_tau)]
+        drifts += [(sens.v_drift, sens.v_drift_tau)] * 2
+        self._drift = [
+            DriftOffset(np.random.default_rng(stream), sigma, tau, dt_ap)
+            for stream, (sigma, tau) in zip(streams, drifts, strict=True)
+        ]
+        server.estimate = self._estimate([d.offset for d in self._drift])
         self.commander.set_home(server.estimated())  # PX4 sets home at boot, again at arming
         self._waiting = False  # lockstep: a step is open, simulated time stands still
         transport.set_clock(lambda: server.t, self._deferrable if options.lockstep else None)
@@ -131,17 +140,19 @@ class Emulator:
     def _set_inner(self, cmd: AttitudeThrust) -> None:
         self._inner = InnerLoopCommand(cmd.roll, cmd.pitch, cmd.yaw_rate, cmd.thrust)
 
-    def _estimate(self, z_offset: float) -> TruthState:
-        """The measured state with the estimator's altitude drift [m, up] added."""
+    def _estimate(self, offsets: list[float]) -> TruthState:
+        """The measured state with the estimator's drift added: ``offsets`` x, y, z [m, ENU]
+        and vx, vy [m/s]."""
         s = self.vehicle.measured()
-        if z_offset == 0.0:
+        if not any(offsets):
             return s
-        x, y, z = s.p_enu
-        return replace(s, p_enu=(x, y, z + z_offset))
+        (x, y, z), (vx, vy, vz) = s.p_enu, s.v_enu
+        ox, oy, oz, ovx, ovy = offsets
+        return replace(s, p_enu=(x + ox, y + oy, z + oz), v_enu=(vx + ovx, vy + ovy, vz))
 
     def _autopilot(self) -> None:
         server = self.server
-        server.estimate = self._estimate(self._drift.step())
+        server.estimate = self._estimate([d.step() for d in self._drift])
         dt = AUTOPILOT_DIVIDER / self.options.physics_rate_hz
         self._set_inner(self.commander.update(server.t, dt, server.estimated()))
 

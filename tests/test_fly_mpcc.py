@@ -16,7 +16,7 @@ from companion.modes.fly import FlyOptions, run_fly
 from companion.modes.laps import MpccLap, lap_time_limit_s
 from companion.modes.session import SessionOptions
 from companion.telemetry.mcap_reader import read_recording
-from tests.paths import VEHICLE
+from tests.paths import CONFIG, VEHICLE
 
 pytestmark = pytest.mark.slow
 
@@ -40,6 +40,30 @@ def test_mpcc_lap_around_the_obstacle_without_collision(tmp_path: Path) -> None:
     recording = read_recording(tmp_path / "m.mcap")
     assert len(recording.topic("/plan")) > 100  # the plans are in the flight log
     assert {"/path", "/state", "/setpoint"} <= set(recording.topics)
+
+
+def test_mpcc_lap_on_the_px4_sih_emulator_file(tmp_path: Path) -> None:
+    """The lap on ``config/emulator/px4_sih.toml`` (PX4 SIH as measured: cascaded attitude
+    loop, rate limit, motor lag, EKF-like estimate errors) with the vehicle identified on PX4
+    SIH: 10 seeds on 2026-12-24 gave 0 entries, laps of 14.5-18.7 s (README)."""
+    session = SessionOptions(
+        vehicle=load_vehicle(CONFIG / "vehicle" / "px4_sih_identified.toml"),
+        emulator=CONFIG / "emulator" / "px4_sih.toml",
+        record=tmp_path / "m.mcap",
+        zenoh=False,
+    )
+    result = run_fly(
+        FlyOptions(
+            session=session, controller="mpcc", path="lemniscate", altitude=2.5, progress=False
+        )
+    )
+    print({k: result[k] for k in ("lap_time_s", "min_clearance_m", "prediction_rmse_m")})
+    assert result["collisions"] == 0 and result["min_clearance_m"] > 0.0
+    assert result["solver_failures"] == 0
+    assert result["lap_completed"] and result["lap_time_s"] < 30.0
+    # the estimate errors show: the 1 s predictions miss by more than on the default file
+    # (0.16 m there, 0.17-0.38 m here over 10 seeds)
+    assert result["prediction_rmse_m"] > 0.165
 
 
 def test_a_stalled_lap_is_reported_unfinished() -> None:

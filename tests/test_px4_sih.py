@@ -160,7 +160,7 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     assert "Mode: AUTO_LAND" in _events(record)
     assert not read_recording(record).topic("/state")[-1].data["armed"]
     # PX4 holds the quaternion's heading: sent as the measured yaw, the median error was
-    # 0.5-9.2 deg in 14 laps (10 above 3); held by the companion, 0.9-2.0 in 10 (README)
+    # 0.6-7.1 deg in 16 laps (12 above 3); held by the companion, 0.9-2.0 in 11 (README)
     heading = _heading_error_deg(record)
     assert np.median(heading) < 3.0, (np.median(heading), np.percentile(heading, 95))
 
