@@ -225,6 +225,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--lockstep) instead of the bundled emulator",
     )
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument(
+        "--mpcc",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the MPCC flights' settings TOML (e.g. config/mpcc/px4.toml; default: the defaults)",
+    )
     demo.add_argument("--zenoh", action="store_true", help="publish telemetry on zenoh")
     demo.add_argument("--no-progress", action="store_true")
     demo.add_argument("--json", type=Path, default=None, metavar="OUT")
@@ -489,6 +496,7 @@ def _demo(args: argparse.Namespace) -> dict[str, Any]:
             connect=args.connect,
             progress=not args.no_progress,
             zenoh=args.zenoh,
+            mpcc=args.mpcc,
         )
     )
 

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from companion.modes import demo
+from companion.modes.fly import FlyOptions
 from tests.paths import ROOT
 
 pytestmark = pytest.mark.slow
@@ -57,3 +59,36 @@ def test_demo_writes_the_whole_report(tmp_path: Path) -> None:
         timeout=60,
     )
     assert again.returncode == 2 and "never overwrites" in again.stderr
+
+
+def test_a_bad_mpcc_settings_file_stops_the_demo_before_it_flies(tmp_path: Path) -> None:
+    bad = tmp_path / "mpcc.toml"
+    bad.write_text("delta = 0.9\n")
+    out = tmp_path / "results"
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", "demo", "--out", str(out), "--mpcc", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert str(bad) in proc.stderr and "delta" in proc.stderr
+    assert not out.exists()  # nothing flown, no results folder
+
+
+def test_the_mpcc_settings_reach_every_mpcc_flight(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    flown: list[FlyOptions] = []
+    monkeypatch.setattr(demo, "run_fly", lambda o: flown.append(o) or {})
+    monkeypatch.setattr(demo, "lemniscate_track_figure", lambda path, logs: path)
+    seen: list[str] = []
+    monkeypatch.setattr(demo, "ch3_markdown", lambda rows, _, seed, on: seen.append(on) or "")
+    settings = ROOT / "config" / "mpcc" / "px4.toml"
+    opts = demo.DemoOptions(out=tmp_path, mpcc=settings, progress=False)
+    target = demo.Target("emulator", "windnav sim_autopilot (bundled, lockstep)")
+    vehicle = ROOT / "config" / "vehicle" / "hovergames_sim.toml"
+    demo.stage_mpcc(tmp_path, opts, vehicle, tmp_path / "gp.npz", target)
+    assert len(flown) == 3 and all(o.mpcc == settings for o in flown)
+    assert f"MPCC settings `{settings}`" in seen[0]

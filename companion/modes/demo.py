@@ -25,7 +25,8 @@ identified vehicle as the simulation, the PX4 flights as the measured data) and 
 vehicle file is what the later stages fly; the wind map is learnt over a smaller field (SIH
 has no wind: the map must come out near zero with an honest uncertainty); the MPCC flies the
 lap without and with that map. Stage 4's hidden effect needs the bundled emulator and is not
-flown there.
+flown there. ``--mpcc FILE`` gives the MPCC flights their settings (for example
+``config/mpcc/px4.toml``); the file is checked before anything flies.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import load_vehicle
+from companion.config import load, load_vehicle
 from companion.embedded import default_emulator, default_vehicle, wind_file
 from companion.errors import CompanionError
 from companion.flight.testbed import detect, path_altitude
@@ -55,6 +56,7 @@ from companion.modes.reproduce_ch3 import markdown as ch3_markdown
 from companion.modes.session import SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
 from companion.modes.track_figure import lemniscate_track_figure
+from companion.mpcc.config import MpccConfig
 from windnav_config import config_path
 
 log = logging.getLogger(__name__)
@@ -77,6 +79,7 @@ class DemoOptions:
     connect: str | None = None
     progress: bool = True
     zenoh: bool = False
+    mpcc: Path | None = None  # the MPCC flights' settings TOML; None: the defaults
 
 
 @dataclass(frozen=True, slots=True)
@@ -303,6 +306,7 @@ def stage_mpcc(
                 altitude=path_altitude(target.kind),
                 gp=gp_file,
                 progress=opts.progress,
+                mpcc=opts.mpcc,
             )
         )
     (folder / "mpcc.json").write_text(json.dumps(rows, indent=2) + "\n")
@@ -311,6 +315,8 @@ def stage_mpcc(
         if opts.connect is None
         else f"{target.autopilot} ({target.kind}), vehicle `{vehicle.name}`"
     )
+    if opts.mpcc is not None:
+        flown_on += f", MPCC settings `{opts.mpcc}`"
     logs = [(case, folder / f"{name}.mcap") for case, (_, _, name) in cases.items()]
     tracks = lemniscate_track_figure(folder / "tracks.png", logs)
     section = _demote(ch3_markdown(rows, None, opts.seed, flown_on))
@@ -430,6 +436,8 @@ def _fmt(value: Any) -> str:
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
     """Run every stage; returns the machine-readable summary (also in ``summary.json``)."""
+    if opts.mpcc is not None:
+        load(MpccConfig, opts.mpcc)  # a bad settings file fails now, not after the sysid
     out = new_results_dir(opts.out)
     wall0 = time.monotonic()
     timings: dict[str, float] = {}
