@@ -101,20 +101,19 @@ class Emulator:
         self.server = MavlinkServer(transport, self.vehicle, self.commander, rate, options.lockstep)
         self.transport = transport
         server = self.server
-        sens, dt_ap = cfg.sensors, AUTOPILOT_DIVIDER / rate
-        # each offset a stream of its own, apart from the physics (z's as before x, y, vx, vy)
-        streams = [
-            [seed, 0xA17, 0],
-            [seed, 0xA17, 1],
-            [seed, 0xA17],
-            [seed, 0xA17, 3],
-            [seed, 0xA17, 4],
-        ]
-        drifts = [(sens.xy_drift, sens.xy_drift_tau)] * 2 + [(sens.z_drift, sens.z_drift_tau)]
-        drifts += [(sens.v_drift, sens.v_drift_tau)] * 2
+        sens = cfg.sensors
+        xy = (sens.xy_drift, sens.xy_drift_tau)
+        z = (sens.z_drift, sens.z_drift_tau)
+        v = (sens.v_drift, sens.v_drift_tau)
+        # x, y, z, vx, vy: each a stream of its own, apart from the physics (z's as before)
         self._drift = [
-            DriftOffset(np.random.default_rng(stream), sigma, tau, dt_ap)
-            for stream, (sigma, tau) in zip(streams, drifts, strict=True)
+            DriftOffset(
+                np.random.default_rng([seed, 0xA17] if axis == 2 else [seed, 0xA17, axis]),
+                sigma,
+                tau,
+                AUTOPILOT_DIVIDER / rate,
+            )
+            for axis, (sigma, tau) in enumerate((xy, xy, z, v, v))
         ]
         server.estimate = self._estimate([d.offset for d in self._drift])
         self.commander.set_home(server.estimated())  # PX4 sets home at boot, again at arming

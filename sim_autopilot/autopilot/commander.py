@@ -36,7 +36,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from sim_autopilot.autopilot.hold import AttitudeThrust, HoldController
+from sim_autopilot.autopilot.hold import AttitudeThrust, HoldController, wrap_pi
 from sim_autopilot.autopilot.modes import Mode
 from sim_autopilot.autopilot.navigator import Leg, Navigator
 from sim_autopilot.config import AutopilotConfig, BatteryConfig
@@ -345,8 +345,7 @@ class Commander:
         pitch = sp.pitch if sp.pitch is not None else last.pitch
         yaw_rate = sp.yaw_rate if sp.yaw_rate is not None else 0.0
         if sp.yaw is not None:
-            error = math.atan2(math.sin(sp.yaw - state.yaw), math.cos(sp.yaw - state.yaw))
-            yaw_rate += YAW_P * error
+            yaw_rate += YAW_P * wrap_pi(sp.yaw - state.yaw)
         thrust = sp.thrust if sp.thrust is not None else last.thrust
         tilt = self.config.max_tilt
         return AttitudeThrust(
