@@ -41,6 +41,7 @@ def test_demo_writes_the_whole_report(tmp_path: Path) -> None:
     for heading in ("Table 1-3", "Wind map", "Chapter 3", "Discrepancy analysis"):
         assert heading in report, heading
     assert "hidden effect found" in report
+    assert "a calibrated map would show (95 % interval)" in report
     assert (out / "vehicle_identified.toml").exists()
     assert len(list(out.rglob("*.mcap"))) >= 10
     assert list((out / "2-wind-map").glob("*.png"))

@@ -46,6 +46,7 @@ SUMMARY_KEYS = (
     "predict_time_s",
     "mse",
     "coverage_2sigma",
+    "coverage_2sigma_if_calibrated",
     "lengthscales",
     "outputscale",
     "history",
@@ -205,6 +206,10 @@ def test_train_cli_writes_json(flight: tuple[Path, dict[str, Any]], tmp_path: Pa
     for key in ("mse", "mean_unc_2sigma", "max_unc_2sigma", "train_time_s", "predict_time_s"):
         assert r[key] >= 0.0
     assert set(r["coverage_2sigma"]) == {"d_vx", "d_vy", "both"}
+    for name, cal in r["coverage_2sigma_if_calibrated"].items():
+        lo, hi = cal["interval_95"]
+        assert 0.0 <= lo <= cal["median"] <= hi <= 1.0 and 0.0 <= cal["share_in_goal"] <= 1.0
+        assert cal["consistent"] == (lo <= r["coverage_2sigma"][name] <= hi)
     assert GPMap.load(tmp_path / "m.npz").kernel == "matern15"
 
 

@@ -12,6 +12,7 @@ from companion.gp.calibration import (
     CalibrationError,
     correlated_noise,
     coverage,
+    coverage_if_calibrated,
     cross_validate,
     difference_noise,
     error_statistics,
@@ -113,6 +114,52 @@ def test_scaled_map_scales_the_latent_variance_only() -> None:
     p = cal.casadi_params()
     got = np.array([np.asarray(fn(x, p)).ravel() for x in xy])
     assert np.allclose(got, v1, rtol=1e-9, atol=1e-12)
+
+
+def test_latent_covariance_diagonal_is_the_predicted_variance() -> None:
+    gp = synthetic_gp(constant_wind(0.5, -0.2)).with_variance_scale([2.0, 0.5])
+    xy = np.random.default_rng(3).uniform(-8, 8, (40, 2))
+    _, var = gp.predict(xy)
+    for o in (0, 1):
+        cov = gp.latent_covariance(xy, o)
+        assert np.allclose(cov, cov.T)
+        assert np.allclose(np.diag(cov), var[:, o], rtol=1e-9)
+        assert np.linalg.eigvalsh(cov).min() > -1e-9
+    with pytest.raises(ValueError, match="output = 2"):
+        gp.latent_covariance(xy, 2)
+
+
+def test_coverage_if_calibrated_independent_points_are_binomial() -> None:
+    m = 400
+    c = coverage_if_calibrated(np.diag(np.linspace(0.1, 3.0, m)), draws=4000, seed=1)
+    sd = np.sqrt(TWO_SIGMA_MASS * (1 - TWO_SIGMA_MASS) / m)
+    assert abs(c.mean() - TWO_SIGMA_MASS) < 4 * sd / np.sqrt(4000)
+    assert abs(c.std() - sd) < 0.1 * sd
+
+
+def test_coverage_if_calibrated_fully_correlated_points_are_all_or_nothing() -> None:
+    v = np.array([1.0, 2.0, 0.5])
+    c = coverage_if_calibrated(np.outer(v, v), draws=4000, seed=2)
+    assert set(np.unique(c)) <= {0.0, 1.0}
+    assert abs(c.mean() - TWO_SIGMA_MASS) < 4 * np.sqrt(0.045 / 4000)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 30), st.integers(1, 5), st.integers(0, 2**31 - 1))
+def test_coverage_if_calibrated_averages_the_two_sigma_mass(m: int, rank: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    root = rng.normal(size=(m, rank))
+    cov = root @ root.T + 1e-3 * np.eye(m)
+    c = coverage_if_calibrated(cov, draws=3000, seed=seed)
+    assert c.shape == (3000,) and np.all((c >= 0) & (c <= 1))
+    assert abs(c.mean() - TWO_SIGMA_MASS) < 4 * np.sqrt(TWO_SIGMA_MASS * 0.0455 / 3000)
+
+
+def test_coverage_if_calibrated_rejects_bad_input() -> None:
+    with pytest.raises(CalibrationError, match="square"):
+        coverage_if_calibrated(np.ones((2, 3)))
+    with pytest.raises(CalibrationError, match="draws"):
+        coverage_if_calibrated(np.eye(2), draws=0)
 
 
 def test_scaled_map_round_trips(tmp_path: object) -> None:

@@ -23,6 +23,15 @@ held-out residuals ``r = d - mean`` within the 2-sigma band of a new measurement
 (``q >= q_min``: a model that is honest already keeps ``q`` near 1). The map flown and judged
 is the one trained on all samples with ``variance_scale = q``.
 
+**How far a calibrated map's grid coverage spreads** (:func:`coverage_if_calibrated`). The
+fraction of the grid where the truth lies within 2 sigma is one draw of a spatially correlated
+error field, not an average of independent points: with length scales of 4-8 m the 1681 grid
+points are worth a few dozen independent ones. If the map were exactly calibrated, the truth
+would be a draw from its own posterior, ``truth - mean ~ N(0, C)`` with ``C`` the joint latent
+covariance on the grid; the distribution of the coverage of such draws is the range a measured
+coverage should fall in (its 2.5-97.5 % interval is the consistency check ``companion train``
+reports).
+
 **Correlated samples** (:func:`correlated_noise`, ``companion train --uncertainty
 correlated``). The samples' errors are not independent: against the true field the crossing
 fans' samples, 0.25 s apart, are correlated at 0.65-0.70 between neighbours, so they carry
@@ -170,6 +179,26 @@ def coverage(residual: ArrayLike, var: ArrayLike) -> FloatArray:
     return out
 
 
+def coverage_if_calibrated(cov: ArrayLike, draws: int = 2000, seed: int = 0) -> FloatArray:
+    """Grid coverages (draws,) that a calibrated map would show (module docstring).
+
+    ``cov`` (M, M) is the map's joint latent covariance on the grid. Each draw takes a truth
+    error ``e ~ N(0, cov)`` and returns the fraction of points with ``|e_i| <= 2 sqrt(cov_ii)``.
+    Independent points give a binomial spread about 0.9545; correlated ones a wider one.
+    """
+    C = np.asarray(cov, dtype=np.float64)
+    if C.ndim != 2 or C.shape[0] != C.shape[1] or C.shape[0] == 0:
+        raise CalibrationError(f"cov has shape {C.shape}: expected a square (M, M), M >= 1")
+    if draws < 1:
+        raise CalibrationError(f"draws = {draws}: must be >= 1")
+    w, V = np.linalg.eigh(0.5 * (C + C.T))
+    root = V * np.sqrt(np.clip(w, 0.0, None))
+    band = 2.0 * np.sqrt(np.maximum(np.diag(C), 0.0))
+    e = root @ np.random.default_rng(seed).standard_normal((C.shape[0], draws))
+    out: FloatArray = np.mean(np.abs(e) <= band[:, None], axis=0)
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class Calibration:
     """The outcome: ``noise`` (2,) used, ``variance_scale`` (2,) fitted, and the held-out
@@ -226,6 +255,7 @@ __all__ = [
     "CalibrationError",
     "correlated_noise",
     "coverage",
+    "coverage_if_calibrated",
     "cross_validate",
     "difference_noise",
     "error_statistics",

@@ -269,6 +269,18 @@ class GPMap:
                 var[rows, o] = np.maximum(v, MIN_VARIANCE)
         return mean, var
 
+    def latent_covariance(self, xy: ArrayLike, output: int) -> FloatArray:
+        """Joint covariance (N, N) [(m/s^2)^2] of the latent f of ``output`` (0: d_vx, 1: d_vy)
+        at positions ``xy`` (N, 2) [m]; its diagonal is :meth:`predict`'s variance."""
+        if output not in (0, 1):
+            raise GPMapError(f"output = {output!r}: allowed values are 0 (d_vx), 1 (d_vy)")
+        X = _points(xy)
+        Kxz = self._k(output, X, self.Z[output])
+        cov = self._k(output, X, X) + Kxz @ self.A[output] @ Kxz.T
+        cov = self.variance_scale[output] * (0.5 * (cov + cov.T) + self.jitter * np.eye(len(X)))
+        out: FloatArray = cov
+        return out
+
     def predict_mean(self, xy: ArrayLike) -> FloatArray:
         """Mean (N, 2) [m/s^2] only (cheaper: no variance)."""
         X = _points(xy)

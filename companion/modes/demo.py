@@ -48,6 +48,7 @@ from companion.config import load, load_vehicle
 from companion.embedded import default_emulator, default_vehicle, wind_file
 from companion.errors import CompanionError
 from companion.flight.testbed import detect, path_altitude
+from companion.gp.model import OUTPUTS
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.thrust import thrust_command
 from companion.modes.explore import ExploreOptions, run_explore
@@ -246,6 +247,15 @@ def stage_wind_map(out: Path, opts: DemoOptions, vehicle: Path, target: Target) 
         rows += (
             "\n| true field within 2 sigma, d_vx / d_vy (goal 93-97 %) | "
             f"{100 * cov['d_vx']:.1f} / {100 * cov['d_vy']:.1f} % |"
+        )
+        cal = summary["coverage_2sigma_if_calibrated"]
+        ranges = [
+            "{:.1f}-{:.1f} %".format(*(100 * x for x in cal[n]["interval_95"]))
+            + ("" if cal[n]["consistent"] else " (measured outside)")
+            for n in OUTPUTS
+        ]
+        rows += (
+            f"\n| a calibrated map would show (95 % interval), d_vx / d_vy | {' / '.join(ranges)} |"
         )
     figures = sorted(p.name for p in folder.glob("*.png"))
     pics = "\n".join(f"![{name}](2-wind-map/{name})" for name in figures)

@@ -555,6 +555,9 @@ def explore(opts: ExploreOptions) -> ExploreRun:
     gp = fitted.gp
     mean, var = gp.predict(grid.points)
     metrics = tr.map_metrics(mean, var, truth)
+    metrics["coverage_2sigma_if_calibrated"] = tr.coverage_if_calibrated_summary(
+        gp, grid.points, metrics.get("coverage_2sigma"), seed=seed
+    )
     x0, x1, y0, y1 = opts.bounds
     outside = np.maximum.reduce(
         [x0 - all_xy[:, 0], all_xy[:, 0] - x1, y0 - all_xy[:, 1], all_xy[:, 1] - y1]

@@ -27,7 +27,11 @@ thesis' 2 sigma of the latent (noise-free) GP, ``mean_unc_2sigma`` averaged over
 both outputs, ``max_unc_2sigma`` the largest over both; with the true field (``--truth-wind``,
 evaluated from the emulator's own wind model, here in the composition root only) the MSE per
 output and averaged, the fraction of the grid where the truth lies within the 2-sigma
-band of the GP (thesis section 2-4-3), per output and for both at once, and ``sample_error``:
+band of the GP (thesis section 2-4-3), per output and for both at once;
+``coverage_2sigma_if_calibrated``, per output, the coverage a calibrated map would show, drawn
+from the map's own posterior on the grid (:func:`companion.gp.calibration.coverage_if_calibrated`:
+median, 95 % interval, the share of draws within the 93-97 % goal, and with the truth whether
+the measured coverage is ``consistent`` with calibration); and ``sample_error``:
 the samples' bias, standard deviation and lag-1 autocorrelation against the truth at their
 positions (the GP's noise model assumes white, unbiased samples).
 """
@@ -52,6 +56,7 @@ from companion.explore.active import ENVIRONMENT, Bounds, candidate_grid
 from companion.gp.calibration import (
     Calibration,
     correlated_noise,
+    coverage_if_calibrated,
     cross_validate,
     difference_noise,
     error_statistics,
@@ -200,6 +205,33 @@ def map_metrics(
         **{name: float(within[:, o].mean()) for o, name in enumerate(OUTPUTS)},
         "both": float(within.all(axis=1).mean()),
     }
+    return out
+
+
+COVERAGE_GOAL: Final = (0.93, 0.97)
+"""The 2-sigma grid coverage the project aims at (issue 14), per output."""
+CALIBRATED_DRAWS: Final = 2000
+"""Truths drawn from the map's posterior for :func:`coverage_if_calibrated_summary`."""
+
+
+def coverage_if_calibrated_summary(
+    gp: GPMap, points: FloatArray, measured: dict[str, float] | None = None, seed: int = 0
+) -> dict[str, dict[str, Any]]:
+    """Per output, the grid coverage a calibrated map would show (module docstring): median,
+    2.5-97.5 % interval, and the share of calibrated draws inside :data:`COVERAGE_GOAL`; with
+    the ``measured`` coverages, whether each lies inside the interval (``consistent``)."""
+    out: dict[str, dict[str, Any]] = {}
+    for o, name in enumerate(OUTPUTS):
+        c = coverage_if_calibrated(gp.latent_covariance(points, o), CALIBRATED_DRAWS, seed + o)
+        lo, med, hi = np.quantile(c, [0.025, 0.5, 0.975])
+        entry: dict[str, Any] = {
+            "median": float(med),
+            "interval_95": [float(lo), float(hi)],
+            "share_in_goal": float(np.mean((c >= COVERAGE_GOAL[0]) & (c <= COVERAGE_GOAL[1]))),
+        }
+        if measured is not None:
+            entry["consistent"] = bool(lo <= measured[name] <= hi)
+        out[name] = entry
     return out
 
 
@@ -522,6 +554,9 @@ def run_train(opts: TrainOptions) -> dict[str, Any]:
     model_path = gp.save(opts.model)
     mean, var = gp.predict(grid.points)
     metrics = map_metrics(mean, var, truth)
+    metrics["coverage_2sigma_if_calibrated"] = coverage_if_calibrated_summary(
+        gp, grid.points, metrics.get("coverage_2sigma"), seed=opts.seed
+    )
     results: dict[str, Any] = {
         "mode": "train",
         "data": [str(p) for p in opts.data],
