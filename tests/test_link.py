@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 from collections.abc import Iterator
@@ -20,6 +21,7 @@ from companion.link.mavlink_link import (
     SigningKeyError,
     load_signing_key,
 )
+from companion.link.telemetry import AutopilotTelemetry
 from companion.link.transport import LinkStats, MavCodec
 from tests.paths import VEHICLE
 
@@ -356,3 +358,52 @@ def test_a_repeat_that_crossed_the_answer_is_not_answered_again(
     answers = [m.ts1 for m in ap.receive(0.3) if m.get_type() == "TIMESYNC"]
     assert answers == [1_050_000_000, 1_050_000_000]
     assert link.stats.answers_resent == 1
+
+
+def _position(t_ms: int, x: float) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_local_position_ned_message(t_ms, x, 0.0, -1.0, x, 0.0, 0.0)
+
+
+def _attitude(t_ms: int, roll: float) -> mavlink.MAVLink_message:
+    q = [math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0]
+    return mavlink.MAVLink_attitude_quaternion_message(t_ms, *q, 0.0, 0.0, 0.0, [0, 0, 0, 0])
+
+
+def _telemetry_with_voltage() -> AutopilotTelemetry:
+    tel = AutopilotTelemetry(LinkStats(), target_system=1)
+    tel.digest(mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 15800, 0, 80, 0, 0, 0, 0, 0, 0), 0.0)
+    return tel
+
+
+def test_a_sample_pairs_the_position_and_attitude_of_one_instant() -> None:
+    """The emulator sends ATTITUDE_QUATERNION, then LOCAL_POSITION_NED, at each step: a sample
+    at every attitude carried the position of the step before (20 ms older)."""
+    tel = _telemetry_with_voltage()
+    for k in range(1, 6):  # position x and roll both encode the step k
+        tel.digest(_attitude(20 * k, 0.01 * k), 0.0)
+        tel.digest(_position(20 * k, float(k)), 0.0)
+    samples = list(tel.new_samples)
+    assert [s.t for s in samples] == pytest.approx([0.02 * k for k in range(1, 6)])
+    for k, s in enumerate(samples, start=1):
+        assert s.p_enu[1] == pytest.approx(float(k))  # NED x is ENU y
+        assert abs(s.euler[0]) == pytest.approx(0.01 * k)
+
+
+@given(st.lists(st.sampled_from(["position", "attitude"]), min_size=1, max_size=60))
+def test_every_sample_holds_a_position_and_an_attitude_newer_than_the_last(
+    order: list[str],
+) -> None:
+    tel = _telemetry_with_voltage()
+    for i, part in enumerate(order, start=1):
+        msg = _position(10 * i, float(i)) if part == "position" else _attitude(10 * i, 0.001 * i)
+        tel.digest(msg, 0.0)
+    samples = list(tel.new_samples)
+    runs = 0  # samples expected: each time both parts have come since the last one
+    fresh: set[str] = set()
+    for part in order:
+        fresh.add(part)
+        if len(fresh) == 2:
+            runs += 1
+            fresh.clear()
+    assert len(samples) == runs
+    assert all(b.t > a.t for a, b in itertools.pairwise(samples))

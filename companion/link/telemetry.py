@@ -12,6 +12,10 @@ before its next HEARTBEAT shows the change), landed from EXTENDED_SYS_STATE, hom
 HOME_POSITION, the flight software from AUTOPILOT_VERSION. Heights are measured from a datum
 (the local z at arming, :meth:`AutopilotTelemetry.set_height_datum`), because PX4's local z
 drifts by tenths of a metre on the ground.
+
+Samples (``new_samples``, what the recordings hold): one each time both a position and an
+attitude have arrived since the last sample, so that the two belong to the same instant when
+the autopilot sends them together, stamped with the later of their times.
 """
 
 from __future__ import annotations
@@ -94,6 +98,8 @@ class AutopilotTelemetry:
     last_rx_wall: float = -math.inf
     statustexts: deque[tuple[int, str]] = field(default_factory=lambda: deque(maxlen=200))
     new_samples: deque[VehicleState] = field(default_factory=lambda: deque(maxlen=100))
+    _fresh: set[str] = field(default_factory=set)
+    """Which of "position" and "attitude" arrived since the last sample."""
 
     def accepts(self, msg: mavlink.MAVLink_message) -> bool:
         """True for frames of the autopilot; locks on to the first autopilot HEARTBEAT."""
@@ -126,6 +132,7 @@ class AutopilotTelemetry:
             self.p_enu, self.v_enu = frames.ned_to_enu(p), frames.ned_to_enu(v)
             self.t_pos = msg.time_boot_ms / 1000.0
             self.last_rx_wall = wall_now
+            self._arrived("position")
         else:
             self.stats.reject("non-finite telemetry")
 
@@ -136,10 +143,18 @@ class AutopilotTelemetry:
             self.euler = frames.euler_from_q_ned_frd(q)
             self.t_att = msg.time_boot_ms / 1000.0
             self.last_rx_wall = wall_now
-            if self.complete:
-                self.new_samples.append(self.state())
+            self._arrived("attitude")
         else:
             self.stats.reject("non-finite telemetry")
+
+    def _arrived(self, part: str) -> None:
+        """A sample once both position and attitude are new since the last one: a sample taken
+        at every attitude paired it with the position of the stream period before (the
+        emulator sends both at each step, attitude first; PX4 stamps them apart)."""
+        self._fresh.add(part)
+        if len(self._fresh) == 2 and self.complete:
+            self.new_samples.append(self.state())
+            self._fresh.clear()
 
     def _sys_status(self, msg: mavlink.MAVLink_message, wall_now: float) -> None:
         if 0 < msg.voltage_battery < 65535:
