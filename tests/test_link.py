@@ -407,3 +407,19 @@ def test_every_sample_holds_a_position_and_an_attitude_newer_than_the_last(
             fresh.clear()
     assert len(samples) == runs
     assert all(b.t > a.t for a, b in itertools.pairwise(samples))
+
+
+def test_px4s_staggered_streams_pair_within_one_stamp_gap() -> None:
+    """PX4 v1.16 SIH at 50 Hz (measured 2026-12-24): ATTITUDE_QUATERNION first, then
+    LOCAL_POSITION_NED stamped 4-8 ms later. A sample per attitude paired it with a position
+    12-16 ms older; now each sample holds the attitude just before its position."""
+    tel = _telemetry_with_voltage()
+    for k in range(10):
+        t_att = 11288 + 20 * k
+        tel.digest(_attitude(t_att, 0.001 * k), 0.0)
+        tel.digest(_position(t_att + (8 if k % 2 == 0 else 4), float(k)), 0.0)
+        assert tel.t_pos - tel.t_att in (pytest.approx(0.008), pytest.approx(0.004))
+    samples = list(tel.new_samples)
+    assert len(samples) == 10
+    for k, s in enumerate(samples):
+        assert s.p_enu[1] == pytest.approx(float(k)) and abs(s.euler[0]) == pytest.approx(0.001 * k)
