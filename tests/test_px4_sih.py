@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from companion.config import load_vehicle
+from companion.flight.heading import HeadingSetpoint
 from companion.flight.testbed import SIH_PATH_ALTITUDE_M
 from companion.link.mavlink_link import MavlinkLink
 from companion.modes.px4_bank import SIH_LIFT_M, sih_flight_spec
@@ -110,16 +111,22 @@ def test_takeoff_offboard_pid_square_land_disarm(px4: px4_sih.Px4Instance, tmp_p
 
 
 def _heading_error_deg(record: Path) -> np.ndarray:
-    """|measured yaw - commanded heading| [deg] over the MPCC lap (the first to the last plan):
-    the heading is the lap's first measured yaw plus the integral of the commanded yaw rate."""
+    """|measured yaw - heading sent| [deg] over the MPCC lap (the first to the last plan). The
+    heading sent is :class:`HeadingSetpoint` replayed over the recording: from the lap's first
+    measured yaw, the integral of the commanded yaw rate, kept within its 30 deg lead of the
+    measured yaw (a vehicle that lagged further lost that part of the integral for good)."""
     recording = read_recording(record)
     plans = recording.topic("/plan")
     log = recording.flight_log()
     t = log.column("t")
     lap = (t >= plans[0].data["t"]) & (t <= plans[-1].data["t"])
-    t, yaw = t[lap], np.unwrap(log.column("yaw")[lap])
-    turned = np.concatenate([[0.0], np.cumsum(log.column("yaw_rate_cmd")[lap][:-1] * np.diff(t))])
-    out: np.ndarray = np.degrees(np.abs(yaw - (yaw[0] + turned)))
+    t, yaw, rate = t[lap], log.column("yaw")[lap], log.column("yaw_rate_cmd")[lap]
+    hold = HeadingSetpoint()
+    hold.anchor(float(yaw[0]), float(t[0]))
+    sent = np.array(
+        [hold.advance(float(y), float(r), float(tk)) for y, r, tk in zip(yaw, rate, t, strict=True)]
+    )
+    out: np.ndarray = np.degrees(np.abs((yaw - sent + np.pi) % (2.0 * np.pi) - np.pi))
     return out
 
 
@@ -159,8 +166,9 @@ def test_one_mpcc_lap_around_the_obstacle(px4: px4_sih.Px4Instance, tmp_path: Pa
     assert result["command_step_p90_near_deg"] < 25.0, seen
     assert "Mode: AUTO_LAND" in _events(record)
     assert not read_recording(record).topic("/state")[-1].data["armed"]
-    # PX4 holds the quaternion's heading: sent as the measured yaw, the median error was
-    # 0.6-7.1 deg in 16 laps (12 above 3); held by the companion, 0.9-2.0 in 11 (README)
+    # PX4 holds the quaternion's heading. Against the heading replayed from the recording, the
+    # median error was 2.7-5.1 deg in 8 laps flown with the measured yaw sent (6 above 3), and
+    # 0.95-2.3 deg in 10 laps with the companion's heading (README)
     heading = _heading_error_deg(record)
     assert np.median(heading) < 3.0, (np.median(heading), np.percentile(heading, 95))
 
