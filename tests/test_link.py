@@ -407,6 +407,9 @@ def test_every_sample_holds_a_position_and_an_attitude_newer_than_the_last(
             fresh.clear()
     assert len(samples) == runs
     assert all(b.t > a.t for a, b in itertools.pairwise(samples))
+    # the arrival index i is encoded in the position's x and in the roll (0.001 i)
+    for a, b in itertools.pairwise(samples):
+        assert b.p_enu[1] > a.p_enu[1] and abs(b.euler[0]) > abs(a.euler[0])
 
 
 def test_px4s_staggered_streams_pair_within_one_stamp_gap() -> None:

@@ -31,6 +31,7 @@ from companion.link.mavlink_link import MavlinkLink
 from companion.modes.px4_bank import SIH_LIFT_M, sih_flight_spec
 from companion.modes.session import Session, SessionOptions
 from companion.modes.sysid_flights import SysidOptions, run_sysid
+from companion.telemetry.flightlog import wrap_angle
 from companion.telemetry.mcap_reader import read_recording
 from sysid.discrepancy.cli import load_inputs
 from sysid.routines import BANK_TAKEOFF_M, fly_bank_flight
@@ -126,7 +127,7 @@ def _heading_error_deg(record: Path) -> np.ndarray:
     sent = np.array(
         [hold.advance(float(y), float(r), float(tk)) for y, r, tk in zip(yaw, rate, t, strict=True)]
     )
-    out: np.ndarray = np.degrees(np.abs((yaw - sent + np.pi) % (2.0 * np.pi) - np.pi))
+    out: np.ndarray = np.degrees(np.abs(wrap_angle(yaw - sent)))
     return out
 
 

@@ -182,8 +182,9 @@ def coverage(residual: ArrayLike, var: ArrayLike) -> FloatArray:
 def coverage_if_calibrated(cov: ArrayLike, draws: int = 2000, seed: int = 0) -> FloatArray:
     """Grid coverages (draws,) that a calibrated map would show (module docstring).
 
-    ``cov`` (M, M) is the map's joint latent covariance on the grid. Each draw takes a truth
-    error ``e ~ N(0, cov)`` and returns the fraction of points with ``|e_i| <= 2 sqrt(cov_ii)``.
+    ``cov`` (M, M, symmetric) is the map's joint latent covariance on the grid. Each draw takes
+    a truth error ``e ~ N(0, cov)`` and returns the fraction of points with
+    ``|e_i| <= 2 sqrt(cov_ii)``.
     Independent points give a binomial spread about 0.9545; correlated ones a wider one.
     """
     C = np.asarray(cov, dtype=np.float64)
@@ -191,7 +192,7 @@ def coverage_if_calibrated(cov: ArrayLike, draws: int = 2000, seed: int = 0) -> 
         raise CalibrationError(f"cov has shape {C.shape}: expected a square (M, M), M >= 1")
     if draws < 1:
         raise CalibrationError(f"draws = {draws}: must be >= 1")
-    w, V = np.linalg.eigh(0.5 * (C + C.T))
+    w, V = np.linalg.eigh(C)  # reads the lower triangle: a symmetric ``cov`` is assumed
     root = V * np.sqrt(np.clip(w, 0.0, None))
     band = 2.0 * np.sqrt(np.maximum(np.diag(C), 0.0))
     e = root @ np.random.default_rng(seed).standard_normal((C.shape[0], draws))
