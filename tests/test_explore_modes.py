@@ -62,6 +62,8 @@ PICTURES = (
     "slices.png",
 )
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# one worker flies the module's exploration once (make test: -n 2 --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("explore_modes")
 
 
 # -- a short exploration, once for the module ------------------------------------------------

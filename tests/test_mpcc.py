@@ -379,6 +379,9 @@ class FlakySolver(SqpSolver):
 def test_fallback_on_injected_failure(
     lemniscate: Lemniscate, model: NominalModel, config: MpccConfig, ocp: MpccOcp
 ) -> None:
+    # the deadline lifted: uncompiled, the solves before the failure may run late on a busy
+    # machine, and a late solve falls back too (this test counts the failure's fallbacks)
+    config = dataclasses.replace(config, deadline_s=10.0)
     solver = FlakySolver(ocp, sqp_options(config), directory=NONEXISTENT_CACHE)
     ctrl = MpccController(lemniscate, model, config, solver=solver)
     outputs: list[np.ndarray] = []
@@ -389,7 +392,7 @@ def test_fallback_on_injected_failure(
 
     res = simulate(ctrl, model, hover_state(lemniscate.position(0.0)), 60, on_step=on_step)
     st = ctrl.stats
-    assert st.failures == 60 - 21
+    assert st.failures == 60 - 21 and st.deadline_misses == 0
     assert st.fallbacks == ocp.N - 1  # the old plan, shifted, while it lasts
     assert st.brakes == st.failures - st.fallbacks  # then the brake law
     assert np.all(np.isfinite(res.U)) and np.all(np.isfinite(res.X))

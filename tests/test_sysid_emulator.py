@@ -35,7 +35,8 @@ from companion.config import load_vehicle
 from sysid.identify import FitOptions, identify
 from tests.paths import EMULATOR_DEFAULT, ROOT, VEHICLE
 
-pytestmark = pytest.mark.slow
+# one worker flies the module's campaign once (make test: -n 2 --dist loadgroup)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("sysid_emulator")]
 
 SEED = 11
 DT = 0.02
