@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -400,6 +401,50 @@ def test_fallback_on_injected_failure(
     assert np.all(np.abs(res.U[:, 0:2]) <= lim.angle_cmd_max + 1e-12)
     assert np.all((res.U[:, 3] >= lim.thrust_min) & (res.U[:, 3] <= lim.thrust_max))
     assert np.linalg.norm(res.X[-1, 3:6]) < np.linalg.norm(res.X[40, 3:6])  # braking
+
+
+class LateSolver(SqpSolver):
+    """A real solver whose solves return after the step's deadline on request."""
+
+    def __init__(self, *args: Any, late_s: float, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.late_s = late_s
+        self.late = False
+
+    def solve(self, *args: Any, **kw: Any) -> SolveResult:
+        res = super().solve(*args, **kw)
+        if self.late:
+            time.sleep(self.late_s)
+        return res
+
+
+def test_a_late_solve_flies_the_previous_plan_and_keeps_its_own(
+    lemniscate: Lemniscate, model: NominalModel, config: MpccConfig, ocp: MpccOcp
+) -> None:
+    """Steps 10-12 return 0.5 s after a 2 s deadline (sleeps, so on any machine): each flies
+    the previous plan's input for its time, and its own plan is kept as the next warm start."""
+    config = dataclasses.replace(config, deadline_s=2.0)
+    solver = LateSolver(ocp, sqp_options(config), directory=NONEXISTENT_CACHE, late_s=2.5)
+    ctrl = MpccController(lemniscate, model, config, solver=solver)
+    plans: list[Any] = []
+    late_steps = range(10, 13)
+
+    def before(k: int) -> None:
+        solver.late = k + 1 in late_steps  # set for the next step's solve
+
+    def on_step(k: int, _state: Any, u: np.ndarray) -> None:
+        if k in late_steps:
+            prev = plans[-1]
+            expected = ctrl.limits.clip(prev.inputs[round((k * 0.05 - prev.t) / 0.05), :4])
+            np.testing.assert_allclose(u, expected, rtol=0, atol=1e-12)
+            assert ctrl.plan is not prev and ctrl.plan.t == pytest.approx(k * 0.05)
+        plans.append(ctrl.plan)
+        before(k)
+
+    simulate(ctrl, model, hover_state(lemniscate.position(0.0)), 16, on_step=on_step)
+    st = ctrl.stats
+    assert st.deadline_misses == len(late_steps) == st.fallbacks
+    assert st.failures == 0 and st.brakes == 0
 
 
 def test_gp_of_the_wind_improves_tracking(
