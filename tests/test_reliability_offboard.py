@@ -47,6 +47,9 @@ OFFBOARD, POSCTL = (6, 0), (3, 0)
 COM_OF_LOSS_T = 1.0  # config/emulator/default.toml
 LAND_SPEED = 0.7  # MPC_LAND_SPEED [m/s]
 WAIT_S = 30.0  # wall bound of any single wait
+START_WAIT_S = 90.0
+"""Wall bound [s] of a companion's start to offboard: its process, connection, arming and a
+real-time take-off (once over 30 s here at load average 3.5)."""
 
 
 def main_sub(custom_mode: int) -> tuple[int, int]:
@@ -166,7 +169,7 @@ def test_sigkill_of_the_companion_holds_then_lands(
     listener = Listener(emu.port)
     companion = companion_fly(emu.port, flight, tmp_path / "companion.stderr")
     try:
-        listener.until(heartbeat(OFFBOARD, armed=True), "the companion in offboard")
+        listener.until(heartbeat(OFFBOARD, armed=True), "the companion in offboard", START_WAIT_S)
         listener.listen(1.5)  # some offboard flight
         companion.send_signal(signal.SIGKILL)
         companion.wait(10)
@@ -232,7 +235,7 @@ def test_sigkill_of_the_companion_holds_then_lands(
 
 def _wait_for_offboard(port: int) -> Listener:
     listener = Listener(port)
-    listener.until(heartbeat(OFFBOARD, armed=True), "the companion in offboard")
+    listener.until(heartbeat(OFFBOARD, armed=True), "the companion in offboard", START_WAIT_S)
     listener.listen(1.0)
     return listener
 
