@@ -25,8 +25,9 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy
-	# two workers on the two cores; the PX4 tests share one worker (xdist_group "px4")
-	$(BIN)/pytest -q -n 2 --dist loadgroup -m "not realtime_alone" --durations=25
+	# three workers on the two cores: the PX4 tests share one (xdist_group "px4"), which waits on
+	# real time most of its 7 min, so two others keep both cores busy meanwhile
+	$(BIN)/pytest -q -n 3 --dist loadgroup -m "not realtime_alone" --durations=25
 	# the real-time MPCC lap on PX4 is scored on its clearance: alone, on a quiet machine
 	$(BIN)/pytest -q -m realtime_alone
 

@@ -62,7 +62,7 @@ PICTURES = (
     "slices.png",
 )
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-# one worker flies the module's exploration once (make test: -n 2 --dist loadgroup)
+# one worker flies the module's exploration once (make test: -n 3 --dist loadgroup)
 pytestmark = pytest.mark.xdist_group("explore_modes")
 
 

@@ -92,7 +92,7 @@ DIFFERS = {
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.xdist_group("px4"),  # one PX4 at a time, in one worker (make test: -n 2)
+    pytest.mark.xdist_group("px4"),  # one PX4 at a time, in one worker (make test: -n 3)
     pytest.mark.timeout(120),
     pytest.mark.skipif(not RUN_SIH.exists(), reason="no ../shared/px4_sih (PX4 SITL bundle)"),
 ]

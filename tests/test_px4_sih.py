@@ -40,7 +40,7 @@ from tests.paths import ROOT
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.xdist_group("px4"),  # one PX4 at a time, in one worker (make test: -n 2)
+    pytest.mark.xdist_group("px4"),  # one PX4 at a time, in one worker (make test: -n 3)
     pytest.mark.skipif(not px4_sih.available(), reason=px4_sih.SKIP_REASON),
 ]
 PRIOR = ROOT / "config" / "vehicle" / "px4_sih_prior.toml"

@@ -35,7 +35,7 @@ from companion.config import load_vehicle
 from sysid.identify import FitOptions, identify
 from tests.paths import EMULATOR_DEFAULT, ROOT, VEHICLE
 
-# one worker flies the module's campaign once (make test: -n 2 --dist loadgroup)
+# one worker flies the module's campaign once (make test: -n 3 --dist loadgroup)
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("sysid_emulator")]
 
 SEED = 11
