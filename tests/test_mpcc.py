@@ -362,18 +362,23 @@ def test_lap_of_the_lemniscate_around_the_obstacle(
     assert plan.covariances.shape == (ocp.N + 1, 2, 2)
 
 
-class FlakySolver(SqpSolver):
-    """A real solver whose solves fail on request (the injected failure)."""
+class FaultySolver(SqpSolver):
+    """A real solver whose solves fail (``fail``, the injected failure) or return ``late_s``
+    [s] late (``late``) on request."""
 
-    def __init__(self, *args: Any, **kw: Any) -> None:
+    def __init__(self, *args: Any, late_s: float = 0.0, **kw: Any) -> None:
         super().__init__(*args, **kw)
         self.fail = False
+        self.late = False
+        self.late_s = late_s
 
     def solve(self, *args: Any, **kw: Any) -> SolveResult:
         res = super().solve(*args, **kw)
         if self.fail:
             res.status, res.success = "qp_failed", False
             res.w = np.full_like(res.w, np.nan)
+        if self.late:
+            time.sleep(self.late_s)
         return res
 
 
@@ -383,7 +388,7 @@ def test_fallback_on_injected_failure(
     # the deadline lifted: uncompiled, the solves before the failure may run late on a busy
     # machine, and a late solve falls back too (this test counts the failure's fallbacks)
     config = dataclasses.replace(config, deadline_s=10.0)
-    solver = FlakySolver(ocp, sqp_options(config), directory=NONEXISTENT_CACHE)
+    solver = FaultySolver(ocp, sqp_options(config), directory=NONEXISTENT_CACHE)
     ctrl = MpccController(lemniscate, model, config, solver=solver)
     outputs: list[np.ndarray] = []
 
@@ -403,45 +408,29 @@ def test_fallback_on_injected_failure(
     assert np.linalg.norm(res.X[-1, 3:6]) < np.linalg.norm(res.X[40, 3:6])  # braking
 
 
-class LateSolver(SqpSolver):
-    """A real solver whose solves return after the step's deadline on request."""
-
-    def __init__(self, *args: Any, late_s: float, **kw: Any) -> None:
-        super().__init__(*args, **kw)
-        self.late_s = late_s
-        self.late = False
-
-    def solve(self, *args: Any, **kw: Any) -> SolveResult:
-        res = super().solve(*args, **kw)
-        if self.late:
-            time.sleep(self.late_s)
-        return res
-
-
 def test_a_late_solve_flies_the_previous_plan_and_keeps_its_own(
     lemniscate: Lemniscate, model: NominalModel, config: MpccConfig, ocp: MpccOcp
 ) -> None:
-    """Steps 10-12 return 0.5 s after a 2 s deadline (sleeps, so on any machine): each flies
-    the previous plan's input for its time, and its own plan is kept as the next warm start."""
+    """Steps 10-12 return at least 0.5 s after a 2 s deadline (sleeps, so on any machine):
+    each flies the previous plan's input for its time, and its own plan is kept as the next
+    warm start."""
     config = dataclasses.replace(config, deadline_s=2.0)
-    solver = LateSolver(ocp, sqp_options(config), directory=NONEXISTENT_CACHE, late_s=2.5)
+    solver = FaultySolver(ocp, sqp_options(config), directory=NONEXISTENT_CACHE, late_s=2.5)
     ctrl = MpccController(lemniscate, model, config, solver=solver)
+    dt = config.dt  # the control period simulate flies
     plans: list[Any] = []
     late_steps = range(10, 13)
-
-    def before(k: int) -> None:
-        solver.late = k + 1 in late_steps  # set for the next step's solve
 
     def on_step(k: int, _state: Any, u: np.ndarray) -> None:
         if k in late_steps:
             prev = plans[-1]
-            expected = ctrl.limits.clip(prev.inputs[round((k * 0.05 - prev.t) / 0.05), :4])
+            expected = ctrl.limits.clip(prev.inputs[round((k * dt - prev.t) / dt), :4])
             np.testing.assert_allclose(u, expected, rtol=0, atol=1e-12)
-            assert ctrl.plan is not prev and ctrl.plan.t == pytest.approx(k * 0.05)
+            assert ctrl.plan is not prev and ctrl.plan.t == pytest.approx(k * dt)
         plans.append(ctrl.plan)
-        before(k)
+        solver.late = k + 1 in late_steps  # for the next step's solve
 
-    simulate(ctrl, model, hover_state(lemniscate.position(0.0)), 16, on_step=on_step)
+    simulate(ctrl, model, hover_state(lemniscate.position(0.0)), 16, dt=dt, on_step=on_step)
     st = ctrl.stats
     assert st.deadline_misses == len(late_steps) == st.fallbacks
     assert st.failures == 0 and st.brakes == 0
